@@ -1,0 +1,120 @@
+"""Every bad input gets one line on stderr and exit code 2, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from mjdefgrasp.cli.main import main
+
+
+def _run(capsys, argv):
+  code = main(argv)
+  err = capsys.readouterr().err.strip().splitlines()
+  return code, err
+
+
+def _write(path, mesh):
+  mesh.export(path)
+  return str(path)
+
+
+def _nan_obj(tmp_path):
+  path = tmp_path / "nan.obj"
+  path.write_text("v 0 0 0\nv nan 0 0\nv 0 0.05 0\nv 0 0 0.05\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+  return str(path)
+
+
+def _flat_obj(tmp_path):
+  path = tmp_path / "flat.obj"
+  path.write_text("v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0.05 0.05 0\nf 1 2 3\nf 2 4 3\nf 1 3 2\nf 2 3 4\n")
+  return str(path)
+
+
+def _open_sphere(tmp_path):
+  # a hole of six triangles: larger than the single-triangle holes repair may close
+  sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
+  sphere.update_faces(np.arange(len(sphere.faces)) >= 6)
+  return _write(tmp_path / "open.stl", sphere)
+
+
+def _file(path, content):
+  if isinstance(content, bytes):
+    path.write_bytes(content)
+  else:
+    path.write_text(content)
+  return str(path)
+
+
+BAD_OBJECTS = {
+  "empty file": lambda p: _file(p / "empty.obj", ""),
+  "unreadable file": lambda p: _file(p / "junk.stl", b"\x00\xffnot an stl at all\x01" * 3),
+  "unknown format": lambda p: _file(p / "object.xyz", "1 2 3"),
+  "unknown primitive": lambda p: "dodecahedron",
+  "missing file": lambda p: str(p / "nope.obj"),
+  "nan vertices": _nan_obj,
+  "zero volume": _flat_obj,
+  "not watertight": _open_sphere,
+  "millimetres": lambda p: _write(p / "mm.stl", trimesh.creation.box(extents=(40, 50, 60))),
+  "too small": lambda p: _write(p / "tiny.stl", trimesh.creation.box(extents=(0.001, 0.002, 0.001))),
+  "mesher cannot fill": lambda p: _write(p / "thin.stl", trimesh.creation.box(extents=(0.05, 0.05, 2e-6))),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_OBJECTS))
+def test_bad_object_one_line_exit_2(tmp_path, capsys, case):
+  obj = BAD_OBJECTS[case](tmp_path)
+  code, err = _run(capsys, ["build", obj, "-o", str(tmp_path / "scene.xml"), "--no-cache"])
+  assert code == 2, case
+  assert len(err) == 1 and err[0].startswith("mjdefgrasp: error:"), err
+  assert not (tmp_path / "scene.xml").exists()
+
+
+@pytest.mark.parametrize(
+  "option, value, words",
+  [
+    ("--young", "0", "Young"),
+    ("--young", "-2e5", "Young"),
+    ("--poisson", "0.5", "Poisson"),
+    ("--poisson", "-0.1", "Poisson"),
+    ("--density", "0", "density"),
+    ("--friction", "-0.1", "friction"),
+    ("--material", "jelly", "material model"),
+    ("--element-size", "-1", "element-size"),
+    ("--scale", "0", "scale"),
+  ],
+)
+def test_bad_material_and_options(tmp_path, capsys, option, value, words):
+  target = "prism" if option != "--scale" else _write(tmp_path / "box.stl", trimesh.creation.box(extents=(0.04, 0.04, 0.04)))
+  code, err = _run(capsys, ["build", target, "-o", str(tmp_path / "s.xml"), f"{option}={value}"])
+  assert code == 2
+  assert len(err) == 1 and words in err[0], err
+
+
+def test_millimetre_file_builds_with_scale(tmp_path, capsys):
+  path = _write(tmp_path / "mm.stl", trimesh.creation.box(extents=(40, 50, 60)))
+  code = main(["build", path, "-o", str(tmp_path / "s.xml"), "--scale", "0.001", "--material", "stvk"])
+  assert code == 0 and (tmp_path / "s.xml").exists()
+
+
+def test_dense_mesh_is_simplified_with_notice(tmp_path, capsys):
+  path = _write(tmp_path / "dense.ply", trimesh.creation.icosphere(subdivisions=6, radius=0.03))  # 81,920 faces
+  code = main(["build", path, "-o", str(tmp_path / "s.xml"), "--material", "stvk"])
+  err = capsys.readouterr().err
+  assert code == 0
+  assert "simplified" in err
+
+
+def test_console_script_exit_code_without_traceback(tmp_path):
+  proc = subprocess.run(
+    [sys.executable, "-m", "mjdefgrasp", "build", "prism", "-o", str(tmp_path / "s.xml"), "--poisson", "0.7"],
+    capture_output=True,
+    text=True,
+  )
+  assert proc.returncode == 2
+  assert "Traceback" not in proc.stderr
+  assert len(proc.stderr.strip().splitlines()) == 1

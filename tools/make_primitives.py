@@ -1,0 +1,43 @@
+"""Regenerates the shipped tetrahedral meshes of the nine primitives (models/primitives/).
+
+fTetWild is not deterministic between runs, so the primitives' meshes are made once and shipped:
+every machine then simulates the same nodes. Run after changing a primitive or the default
+meshing settings:  python tools/make_primitives.py
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+from mjdefgrasp.mesh import check, io, primitives
+from mjdefgrasp.tetra import mesher
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+  folder = ROOT / "models" / "primitives"
+  folder.mkdir(parents=True, exist_ok=True)
+  config = mesher.TetraConfig()
+  index = {}
+  for name, primitive in primitives.PRIMITIVES.items():
+    surface, _ = check.prepare_surface(primitives.make_primitive(name), source=name)
+    result = mesher.tetrahedralize(surface, config=config, use_cache=False, source=name)
+    file_name = f"{name}.msh"
+    io.save_tetmesh(result.mesh, folder / file_name)
+    index[name] = {
+      "file": file_name,
+      "size": primitive.size,
+      "cache_key": mesher.cache_key(surface, config),
+      "nodes": result.mesh.num_nodes,
+      "elements": result.mesh.num_elements,
+      "volume_m3": result.mesh.volume,
+      "min_dihedral_deg": result.quality.min_dihedral_deg,
+    }
+    print(f"{name:12s} {result.seconds:5.1f} s  {result.quality.summary()}", flush=True)
+  (folder / "index.json").write_text(json.dumps(index, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+  main()

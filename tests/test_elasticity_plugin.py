@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 import pytest
@@ -145,3 +147,65 @@ def test_material_selection():
   assert spec.flexes[0].elastic3d == 1
   with pytest.raises(InputError):
     elasticity.apply_to_spec(spec, Material(model="neohookean"), flex_name="missing")
+
+
+@pytest.mark.parametrize("invert", [False, True])
+def test_warm_started_rotation_matches_reference_along_a_trajectory(invert):
+  # One MjData through a smooth motion: after the first (cold) evaluation the polar rotation
+  # comes from Newton steps warm-started at the previous one; a large jump and a reset must
+  # still give the exact force.
+  mat = Material(young=2e6, poisson=0.3, damping=0.0)
+  m = compile_model(grid_xml(mat, gravity=False), mat)
+  ref = reference_mesh(m).nodes
+  centre = ref.mean(0)
+  rng = np.random.default_rng(13)
+  axis = rng.normal(size=3)
+  stretch = np.eye(3) + 0.15 * rng.normal(size=(3, 3))
+  jitter = 1e-3 * rng.normal(size=ref.shape)
+  if invert:
+    jitter[np.argmin(ref.sum(1))] += stretch @ np.full(3, 0.012)
+  adr = vertex_qpos_adr(m)
+  d = mujoco.MjData(m)
+
+  def check(angle):
+    rot = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
+    x = (ref - centre) @ (rot @ stretch).T + centre + jitter
+    d.qpos[:] = 0
+    d.qpos[adr] = x - ref
+    mujoco.mj_forward(m, d)
+    expected = vertex_forces_to_qfrc(m, d, constitutive.nodal_forces(mat, reference_mesh(m), d.flexvert_xpos))
+    assert np.abs(d.qfrc_passive - expected).max() < 1e-9 * np.abs(expected).max()
+
+  nelem = m.nflexelem
+  check(1.0)  # cold: the identity warm start is a radian away
+  first = elasticity.plugin_stats(d)
+  for angle in np.linspace(1.0, 1.2, 21)[1:]:  # 0.01 rad per evaluation
+    check(angle)
+  smooth = elasticity.plugin_stats(d)
+  assert smooth.calls - first.calls == 20
+  assert smooth.fallbacks == first.fallbacks  # Newton handled every warm-started element
+  assert (smooth.newton_iterations - first.newton_iterations) / (20 * nelem) <= 3.0
+  check(-2.0)  # a 3.2 rad jump
+  mujoco.mj_resetData(m, d)  # resets the warm start to the identity, which is exact at qpos0
+  before = elasticity.plugin_stats(d)
+  mujoco.mj_forward(m, d)
+  after = elasticity.plugin_stats(d)
+  assert after.fallbacks == before.fallbacks
+  assert after.newton_iterations - before.newton_iterations == nelem
+  assert np.abs(d.qfrc_passive).max() < 1e-9 * mat.young * 0.01**2 * 0.01  # 1e-9 of 1 % strain
+  check(-2.0)
+
+
+def test_compute_runs_once_per_step_and_copies_keep_the_warm_start():
+  mat = Material(young=2e5, poisson=0.3, damping=0.002)
+  m = compile_model(grid_xml(mat), mat)
+  d = mujoco.MjData(m)
+  for _ in range(20):
+    mujoco.mj_step(m, d)
+  assert elasticity.plugin_stats(d).calls == 20
+  twin = copy.copy(d)  # mj_copyData: the plugin's copy() carries the cached rotations
+  mujoco.mj_step(m, d)
+  mujoco.mj_step(m, twin)
+  np.testing.assert_array_equal(d.qpos, twin.qpos)
+  with pytest.raises(InputError):
+    elasticity.plugin_stats(d, instance=1)

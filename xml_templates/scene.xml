@@ -4,11 +4,12 @@
 <mujoco model="$model_name">
   <compiler angle="radian" autolimits="true"/>
 
-  <!-- Flex elasticity is integrated implicitly only by the discrete integrator. CG suits large,
-       soft 3D meshes; iterations=1000 lets the M+K inner solve converge at E = 2e9 Pa, where the
-       default 100 leaves qacc_smooth under-converged. Elliptic cones with impratio 10 stiffen
-       tangential contact so a squeezed object does not creep out of the grasp. -->
-  <option timestep="$timestep" integrator="discrete" solver="CG" cone="elliptic" impratio="$impratio"
+  <!-- Flex elasticity is integrated implicitly only by the discrete integrator. CG suits soft 3D
+       meshes, Newton stiff ones (SceneConfig.solver explains); iterations=1000 lets the M+K inner
+       solve converge at E = 2e9 Pa, where the default 100 leaves qacc_smooth under-converged.
+       Elliptic cones with a high impratio stiffen tangential contact so a squeezed object does not
+       creep out of the grasp. -->
+  <option timestep="$timestep" integrator="discrete" solver="$solver" cone="elliptic" impratio="$impratio"
           tolerance="$tolerance" iterations="$iterations" gravity="0 0 -9.81"/>
   <size memory="$memory"/>
 

@@ -1,4 +1,4 @@
-"""The ``mjdefgrasp`` command: ``build`` (object → MJCF) and ``eval`` (grasp battery)."""
+"""The ``mjdefgrasp`` command: ``build`` (object → MJCF), ``eval`` (grasp battery), ``analyze``, ``report``."""
 
 from __future__ import annotations
 
@@ -53,16 +53,22 @@ def make_parser() -> argparse.ArgumentParser:
   build.add_argument("--save-tet", default=None, help="also write the tetrahedral mesh (.msh, .mesh or .tet)")
   build.set_defaults(run=_run_build)
 
-  try:
-    from mjdefgrasp.cli import eval_command
-  except ImportError:
-    eval_command = None
-  if eval_command is not None:
-    evaluate = sub.add_parser("eval", help="evaluate grasps on an object (pickup and dynamic tests)")
-    _add_object_args(evaluate, required=False)
-    _add_material_args(evaluate, multiple_moduli=True)
-    eval_command.add_arguments(evaluate)
-    evaluate.set_defaults(run=eval_command.run)
+  from mjdefgrasp.cli import eval_command
+
+  evaluate = sub.add_parser("eval", help="evaluate grasps on an object (pickup and dynamic tests)")
+  _add_object_args(evaluate, required=False)
+  _add_material_args(evaluate, multiple_moduli=True)
+  eval_command.add_arguments(evaluate)
+  evaluate.set_defaults(run=eval_command.run)
+
+  from mjdefgrasp.cli import analysis_commands
+
+  analyze = sub.add_parser("analyze", help="feature importance, plots and renders of eval results")
+  analysis_commands.add_analyze_arguments(analyze)
+  analyze.set_defaults(run=analysis_commands.run_analyze)
+  report = sub.add_parser("report", help="self-contained HTML report of eval results")
+  analysis_commands.add_report_arguments(report)
+  report.set_defaults(run=analysis_commands.run_report)
   return parser
 
 

@@ -9,7 +9,8 @@ models; requesting the co-rotational one there raises PluginMissingError.
 from __future__ import annotations
 
 from mjdefgrasp.elasticity import _plugin
-from mjdefgrasp.elasticity._plugin import PLUGIN_NAME, PluginMissingError, ensure_registered, is_available
+from mjdefgrasp.elasticity._plugin import PLUGIN_NAME, PluginMissingError, PluginStats, ensure_registered, is_available
+from mjdefgrasp.elasticity._plugin import stats as plugin_stats
 from mjdefgrasp.elasticity.constitutive import (
     ReferenceShape,
     StressState,
@@ -23,6 +24,7 @@ from mjdefgrasp.elasticity.mjcf import apply_to_spec, extension_xml, flexcomp_ch
 __all__ = [
     "PLUGIN_NAME",
     "PluginMissingError",
+    "PluginStats",
     "ReferenceShape",
     "StressState",
     "apply_to_spec",
@@ -33,6 +35,7 @@ __all__ = [
     "instance_name",
     "is_available",
     "nodal_forces",
+    "plugin_stats",
     "reference_shape",
     "strain_energy",
 ]

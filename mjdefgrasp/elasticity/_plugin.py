@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import functools
 import threading
 import warnings
@@ -75,3 +76,44 @@ def register_if_built() -> bool:
     warnings.warn(f"mjdefgrasp.corotational plugin not registered: {error}", RuntimeWarning, stacklevel=2)
     return False
   return True
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PluginStats:
+  """Counters of one plugin instance in one MjData (accumulated since the MjData was made).
+
+  Attributes:
+    calls: compute() calls (one per passive-force evaluation, i.e. one per mj_step).
+    evaluations: element evaluations, calls × elements.
+    fallbacks: element evaluations whose warm-started Newton polar rotation was rejected and
+      the exact eigen-decomposition was used instead.
+    newton_iterations: Newton steps taken over all element evaluations (rejected attempts
+      included).
+    seconds: wall time spent in compute() [s].
+  """
+
+  calls: int
+  evaluations: int
+  fallbacks: int
+  newton_iterations: int
+  seconds: float
+
+
+def stats(data: mujoco.MjData, instance: int = 0) -> PluginStats:
+  """The co-rotational plugin's counters for plugin instance `instance` of `data`."""
+  if not 0 <= instance < len(data.plugin_data):
+    raise InputError(f"plugin instance {instance} does not exist (the model has {len(data.plugin_data)})")
+  fn = _load().mjdefgrasp_corotational_stats
+  fn.restype = ctypes.c_int
+  fn.argtypes = [ctypes.c_size_t] + [ctypes.POINTER(ctypes.c_longlong)] * 4 + [ctypes.POINTER(ctypes.c_double)]
+  calls, evaluations, fallbacks, newton = (ctypes.c_longlong() for _ in range(4))
+  seconds = ctypes.c_double()
+  if fn(int(data.plugin_data[instance]), calls, evaluations, fallbacks, newton, seconds) != 0:
+    raise InputError(f"plugin instance {instance} holds no co-rotational data")
+  return PluginStats(
+      calls=calls.value,
+      evaluations=evaluations.value,
+      fallbacks=fallbacks.value,
+      newton_iterations=newton.value,
+      seconds=seconds.value,
+  )

@@ -41,7 +41,7 @@ def _arc(centre, radius, start, stop, n):
 
 
 def prism() -> trimesh.Trimesh:
-  return trimesh.creation.box(extents=(0.10, 0.04, 0.03))
+  return trimesh.creation.box(extents=(0.10, 0.03, 0.04))
 
 
 def spheroid() -> trimesh.Trimesh:
@@ -123,7 +123,7 @@ def torus() -> trimesh.Trimesh:
 PRIMITIVES: dict[str, Primitive] = {
   p.name: p
   for p in (
-    Primitive("prism", "rectangular prism 0.10 × 0.04 × 0.03 m", prism),
+    Primitive("prism", "rectangular prism 0.10 × 0.03 × 0.04 m (x × y × z)", prism),
     Primitive("spheroid", "prolate spheroid, semi-axes 0.04 × 0.025 × 0.025 m", spheroid),
     Primitive("cup", "cup, outer radius 0.035 m, height 0.08 m, wall 5 mm, base 6 mm", cup),
     Primitive("ring", "ring (cup without base), outer radius 0.035 m, height 0.08 m, wall 5 mm", ring),

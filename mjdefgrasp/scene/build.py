@@ -23,6 +23,12 @@ class SceneConfig:
 
   Attributes:
     timestep: simulation step [s].
+    solver: constraint solver; "auto" = CG below newton_min_young, Newton from it on.
+    newton_min_young: Young's modulus [Pa] from which "auto" picks Newton. Measured on the prism
+      held by the hand: at 2e5 Pa CG runs 132 steps/s against Newton's 47 with the same sinking;
+      at 2e9 Pa CG needs 300-900 iterations a step, stays under-converged (finger forces differ,
+      the object drifts ~1 mm/s along the closing axis) and runs 50 steps/s, Newton converges in
+      1 iteration at 90 steps/s.
     impratio: frictional-to-normal constraint impedance ratio [-].
     tolerance: constraint solver tolerance [-].
     iterations: solver iteration cap (also caps the discrete integrator's M+K solve).
@@ -41,11 +47,16 @@ class SceneConfig:
   """
 
   timestep: float = 1e-3
-  impratio: float = 10.0
+  solver: str = "auto"
+  newton_min_young: float = 1e8
+  impratio: float = 100.0
   tolerance: float = 1e-6
   iterations: int = 1000
-  contact_solref: tuple[float, float] = (0.005, 1.0)
-  contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+  # Stiff, nearly hard contacts (timeconst 2 dt, dmax 0.9999) and impratio 100: with the paper's
+  # 1.3 force margin the default softness (0.02 s, 0.95) let a held prism creep ~1 mm/s; these
+  # keep the sinking under 0.4 mm over the 5 s hold at E = 2e5 and 2e9 Pa.
+  contact_solref: tuple[float, float] = (0.002, 1.0)
+  contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.9999, 0.001, 0.5, 2.0)
   flex_radius: float = 0.0005
   drop_gap: float = 0.0005
   platform_half_size: tuple[float, float, float] = (0.12, 0.12, 0.01)
@@ -125,6 +136,7 @@ def build_scene(
     material_model=material.model.value,
     material_params=_fmt([material.young, material.poisson, material.density, material.friction, material.damping]),
     timestep=f"{config.timestep:g}",
+    solver=_solver(config, material),
     impratio=f"{config.impratio:g}",
     tolerance=f"{config.tolerance:g}",
     iterations=config.iterations,
@@ -144,6 +156,13 @@ def build_scene(
     object=object_xml,
   )
   return Scene(xml=xml, assets=assets, object=obj, material=material, offset=offset, mass=mass)
+
+
+def _solver(config: SceneConfig, material: Material) -> str:
+  if config.solver != "auto":
+    return config.solver
+  stiff = material.model is ElasticModel.RIGID or material.young >= config.newton_min_young
+  return "Newton" if stiff else "CG"
 
 
 def _material_summary(material: Material) -> str:

@@ -14,8 +14,15 @@
 // force is added explicitly, which is only stable for small time steps at large E.
 //
 // Rayleigh damping is left to MuJoCo (implicit, StVK tangent): see ../README.md.
+//
+// Cost: R comes from a few Newton steps on SO(3) warm-started from the element's rotation of the
+// previous evaluation (kept per mjData in the plugin data, not in mjData.plugin_state: it only
+// changes how fast R converges, not the converged value), with an exact eigen-decomposition
+// fallback when the warm start is outside Newton's basin (first evaluation, large jumps,
+// degenerate or flipped-degenerate elements).
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -37,15 +44,15 @@ constexpr int kMaxJacobiSweeps = 32;
 constexpr double kJacobiTolerance = 1e-30;
 // Singular values below this fraction of the largest are treated as zero in the polar factor.
 constexpr double kCollapseTolerance = 1e-12;
-
-struct VertexDofs {
-  // Slide joints along the vertex's kinematic chain (the common full-dof flex case): the
-  // generalized force of each is the joint's world axis dotted with the vertex force.
-  std::vector<int> slide_jnt;
-  // True if the chain holds other joint types: fall back to mj_applyFT.
-  bool generic = false;
-  int body = -1;
-};
+// Newton on SO(3): a warm start a time step old converges in 1-3 steps (quadratically).
+constexpr int kMaxNewtonIterations = 6;
+// Rotation step [rad] below which Newton stops: the remaining error is ~ its square (~1e-18).
+constexpr double kNewtonTolerance = 1e-9;
+// Newton steps longer than this [rad] mean the warm start is far from R: use the exact method.
+constexpr double kMaxNewtonStep = 0.5;
+// The Newton metric tr(S) I - sym(S) (eigenvalues s_i + s_j at R) must be positive definite with
+// det above this fraction of (trace / 3)^3; otherwise R is (nearly) ambiguous: exact method.
+constexpr double kMinNewtonCurvature = 1e-6;
 
 struct Corotational {
   int flex = -1;
@@ -55,11 +62,34 @@ struct Corotational {
   int vertadr = 0;
   int nvert = 0;
   int nelem = 0;
-  std::vector<int> elem;         // (nelem, 4), flex-local vertex ids
-  std::vector<double> dminv;     // (nelem, 3, 3), row major
-  std::vector<double> volume;    // (nelem,) reference volume [m^3]
-  std::vector<VertexDofs> dofs;  // (nvert,)
-  std::vector<double> force;     // (nvert, 3) scratch [N]
+  std::vector<int> elem;          // (nelem, 4), flex-local vertex ids
+  std::vector<double> dminv;      // (nelem, 3, 3) Dm^-1 [1/m], row major
+  std::vector<double> vol_dminv;  // (nelem, 3, 3) V Dm^-1 [m^2]: forces are -P (V Dm^-1)^T
+  // Vertex v's slide joints along its kinematic chain (the flexcomp case) are
+  // slide_jnt[slide_start[v] .. slide_start[v + 1]); the generalized force of each is the
+  // joint's world axis dotted with the vertex force. Vertices whose chain holds other joint
+  // types use mj_applyFT on their body instead.
+  std::vector<int> slide_start;   // (nvert + 1,)
+  std::vector<int> slide_jnt;
+  std::vector<int> slide_dof;
+  std::vector<int> generic_vert;  // vertices using mj_applyFT
+  std::vector<double> force;      // (nvert, 3) scratch [N]
+  // Per element: R of the last evaluation as a unit quaternion (w, x, y, z), the warm start.
+  std::vector<double> quat;       // (nelem, 4)
+  // Diagnostics: compute() calls, elements evaluated, how many of those needed the exact
+  // fallback, Newton steps taken, and the wall time spent in compute() [s].
+  long long calls = 0;
+  long long evaluations = 0;
+  long long fallbacks = 0;
+  long long newton_iterations = 0;
+  double seconds = 0;
+
+  void ResetWarmStart() {
+    for (int e = 0; e < nelem; ++e) {
+      quat[4 * e] = 1.0;
+      quat[4 * e + 1] = quat[4 * e + 2] = quat[4 * e + 3] = 0.0;
+    }
+  }
 };
 
 // A = V diag(w) V^T for symmetric A (row major), cyclic Jacobi.
@@ -177,6 +207,85 @@ void PolarRotation(const double f[9], double r[9]) {
   }
 }
 
+// r = the rotation of unit quaternion q = (w, x, y, z), row major.
+inline void QuatToMat(const double q[4], double r[9]) {
+  const double w = q[0], x = q[1], y = q[2], z = q[3];
+  const double x2 = x + x, y2 = y + y, z2 = z + z;
+  const double xx = x * x2, yy = y * y2, zz = z * z2;
+  const double xy = x * y2, xz = x * z2, yz = y * z2;
+  const double wx = w * x2, wy = w * y2, wz = w * z2;
+  r[0] = 1.0 - yy - zz;
+  r[1] = xy - wz;
+  r[2] = xz + wy;
+  r[3] = xy + wz;
+  r[4] = 1.0 - xx - zz;
+  r[5] = yz - wx;
+  r[6] = xz - wy;
+  r[7] = yz + wx;
+  r[8] = 1.0 - xx - yy;
+}
+
+// Refines the rotation q (unit quaternion, warm start) to the maximizer R of tr(R^T F) over SO(3),
+// which is the inversion-safe polar rotation computed by PolarRotation. Writes R to r and returns
+// true on convergence; returns false (q unusable) if the start is outside Newton's basin.
+//
+// With S = R^T F, f(w) = tr((R exp(w^))^T F) has gradient g = (S32 - S23, S13 - S31, S21 - S12)
+// and Hessian sym(S) - tr(S) I at w = 0, so the Newton step solves (tr(S) I - sym(S)) w = g.
+// At the maximum that matrix has eigenvalues s_i + s_j (signed singular values), positive
+// definite exactly there among the stationary points, which is how a converged saddle is told
+// from the maximum. The update q <- normalize(q (1, w/2)) agrees with exp(w^) to second order,
+// which keeps the convergence quadratic. Adds the Newton steps taken to *iterations.
+inline bool NewtonPolarRotation(const double f[9], double q[4], double r[9], long long* iterations) {
+  for (int it = 0; it < kMaxNewtonIterations; ++it) {
+    ++*iterations;
+    QuatToMat(q, r);
+    double s[9];  // S = R^T F
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) {
+        s[3 * i + j] = r[i] * f[j] + r[3 + i] * f[3 + j] + r[6 + i] * f[6 + j];
+      }
+    }
+    const double g0 = s[7] - s[5], g1 = s[2] - s[6], g2 = s[3] - s[1];
+    const double tr = s[0] + s[4] + s[8];
+    // A = tr(S) I - sym(S)
+    const double a00 = tr - s[0], a11 = tr - s[4], a22 = tr - s[8];
+    const double a01 = -0.5 * (s[1] + s[3]), a02 = -0.5 * (s[2] + s[6]),
+                 a12 = -0.5 * (s[5] + s[7]);
+    const double c00 = a11 * a22 - a12 * a12, c01 = a02 * a12 - a01 * a22,
+                 c02 = a01 * a12 - a02 * a11, c11 = a00 * a22 - a02 * a02,
+                 c12 = a01 * a02 - a00 * a12, c22 = a00 * a11 - a01 * a01;
+    const double det = a00 * c00 + a01 * c01 + a02 * c02;
+    const double mean = (a00 + a11 + a22) / 3.0;
+    if (!(a00 > 0 && c22 > 0 && mean > 0 && det > kMinNewtonCurvature * mean * mean * mean)) {
+      return false;
+    }
+    const double w0 = (c00 * g0 + c01 * g1 + c02 * g2) / det;
+    const double w1 = (c01 * g0 + c11 * g1 + c12 * g2) / det;
+    const double w2 = (c02 * g0 + c12 * g1 + c22 * g2) / det;
+    const double step2 = w0 * w0 + w1 * w1 + w2 * w2;
+    if (!(step2 <= kMaxNewtonStep * kMaxNewtonStep)) {
+      return false;  // also catches NaN
+    }
+    // q <- q (1, w/2), normalized
+    const double u0 = 0.5 * w0, u1 = 0.5 * w1, u2 = 0.5 * w2;
+    const double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
+    double nw = qw - (qx * u0 + qy * u1 + qz * u2);
+    double nx = qw * u0 + qx + (qy * u2 - qz * u1);
+    double ny = qw * u1 + qy + (qz * u0 - qx * u2);
+    double nz = qw * u2 + qz + (qx * u1 - qy * u0);
+    const double inv = 1.0 / std::sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
+    q[0] = nw * inv;
+    q[1] = nx * inv;
+    q[2] = ny * inv;
+    q[3] = nz * inv;
+    if (step2 <= kNewtonTolerance * kNewtonTolerance) {
+      QuatToMat(q, r);
+      return true;
+    }
+  }
+  return false;
+}
+
 // inv = a^-1 for row-major a with determinant det (cofactors).
 void Inverse3(const double a[9], double det, double inv[9]) {
   inv[0] = (a[4] * a[8] - a[5] * a[7]) / det;
@@ -263,7 +372,7 @@ Corotational* Create(const mjModel* m, int instance) {
 
   c->elem.resize(4 * c->nelem);
   c->dminv.resize(9 * c->nelem);
-  c->volume.resize(c->nelem);
+  c->vol_dminv.resize(9 * c->nelem);
   const int* elem = m->flex_elem + m->flex_elemdataadr[f];
   for (int e = 0; e < c->nelem; ++e) {
     double x[4][3];
@@ -286,37 +395,57 @@ Corotational* Create(const mjModel* m, int instance) {
       delete c;
       return nullptr;
     }
-    c->volume[e] = std::fabs(det) / 6.0;
+    const double volume = std::fabs(det) / 6.0;
     double* inv = c->dminv.data() + 9 * e;
     Inverse3(dm, det, inv);
+    for (int i = 0; i < 9; ++i) {
+      c->vol_dminv[9 * e + i] = volume * inv[i];
+    }
   }
 
-  c->dofs.resize(c->nvert);
+  c->slide_start.assign(c->nvert + 1, 0);
   for (int v = 0; v < c->nvert; ++v) {
-    VertexDofs& vd = c->dofs[v];
-    vd.body = m->flex_vertbodyid[c->vertadr + v];
-    for (int b = vd.body; b > 0; b = m->body_parentid[b]) {
+    int body = m->flex_vertbodyid[c->vertadr + v];
+    bool generic = false;
+    int first = static_cast<int>(c->slide_jnt.size());
+    for (int b = body; b > 0; b = m->body_parentid[b]) {
       for (int j = m->body_jntadr[b]; j >= 0 && j < m->body_jntadr[b] + m->body_jntnum[b]; ++j) {
         if (m->jnt_type[j] == mjJNT_SLIDE) {
-          vd.slide_jnt.push_back(j);
+          c->slide_jnt.push_back(j);
+          c->slide_dof.push_back(m->jnt_dofadr[j]);
         } else {
-          vd.generic = true;
+          generic = true;
         }
       }
     }
+    if (generic) {
+      c->slide_jnt.resize(first);
+      c->slide_dof.resize(first);
+      c->generic_vert.push_back(v);
+    }
+    c->slide_start[v + 1] = static_cast<int>(c->slide_jnt.size());
   }
   c->force.assign(3 * c->nvert, 0.0);
+  c->quat.resize(4 * c->nelem);
+  c->ResetWarmStart();
   return c;
 }
 
 void Compute(const mjModel* m, mjData* d, Corotational* c) {
+  const auto start = std::chrono::steady_clock::now();
   const double mu = c->mu, lambda = c->lambda;
   const double* xpos = d->flexvert_xpos + 3 * c->vertadr;
   std::fill(c->force.begin(), c->force.end(), 0.0);
   double* force = c->force.data();
+  const int* elem = c->elem.data();
+  const double* dminv_all = c->dminv.data();
+  const double* vol_dminv_all = c->vol_dminv.data();
+  double* quat_all = c->quat.data();
+  long long fallbacks = 0;
+  long long newton_iterations = 0;
 
   for (int e = 0; e < c->nelem; ++e) {
-    const int* el = c->elem.data() + 4 * e;
+    const int* el = elem + 4 * e;
     const double* x0 = xpos + 3 * el[0];
     double ds[9];  // columns x_k - x_0
     for (int k = 0; k < 3; ++k) {
@@ -325,12 +454,22 @@ void Compute(const mjModel* m, mjData* d, Corotational* c) {
         ds[3 * i + k] = xk[i] - x0[i];
       }
     }
-    const double* dminv = c->dminv.data() + 9 * e;
-    double fg[9];
-    mju_mulMatMat(fg, ds, dminv, 3, 3, 3);
+    const double* dminv = dminv_all + 9 * e;
+    double fg[9];  // F = Ds Dm^-1
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) {
+        fg[3 * i + j] =
+            ds[3 * i] * dminv[j] + ds[3 * i + 1] * dminv[3 + j] + ds[3 * i + 2] * dminv[6 + j];
+      }
+    }
 
     double r[9];
-    PolarRotation(fg, r);
+    double* quat = quat_all + 4 * e;
+    if (!NewtonPolarRotation(fg, quat, r, &newton_iterations)) {
+      PolarRotation(fg, r);
+      mju_mat2Quat(quat, r);
+      ++fallbacks;
+    }
     double tr_rtf = 0;
     for (int i = 0; i < 9; ++i) {
       tr_rtf += r[i] * fg[i];
@@ -342,57 +481,62 @@ void Compute(const mjModel* m, mjData* d, Corotational* c) {
 
     if (c->subtract_native) {
       // StVK: P = F (2 mu E + lambda tr(E) I), E = (F^T F - I) / 2
-      double strain[9];
-      mju_mulMatTMat(strain, fg, fg, 3, 3, 3);
+      double stress[9];  // 2 mu E + lambda tr(E) I, symmetric
       for (int i = 0; i < 3; ++i) {
-        strain[4 * i] -= 1.0;
+        for (int j = i; j < 3; ++j) {
+          double ftf = fg[i] * fg[j] + fg[3 + i] * fg[3 + j] + fg[6 + i] * fg[6 + j];
+          stress[3 * i + j] = stress[3 * j + i] = mu * (ftf - (i == j ? 1.0 : 0.0));
+        }
       }
-      for (int i = 0; i < 9; ++i) {
-        strain[i] *= 0.5;
-      }
-      double tr_e = strain[0] + strain[4] + strain[8];
-      double stress[9];
-      for (int i = 0; i < 9; ++i) {
-        stress[i] = 2.0 * mu * strain[i];
+      const double lambda_tr_e = 0.5 * lambda * (stress[0] + stress[4] + stress[8]) / mu;
+      for (int i = 0; i < 3; ++i) {
+        stress[4 * i] += lambda_tr_e;
       }
       for (int i = 0; i < 3; ++i) {
-        stress[4 * i] += lambda * tr_e;
-      }
-      double p_stvk[9];
-      mju_mulMatMat(p_stvk, fg, stress, 3, 3, 3);
-      for (int i = 0; i < 9; ++i) {
-        p[i] -= p_stvk[i];
+        for (int j = 0; j < 3; ++j) {
+          p[3 * i + j] -= fg[3 * i] * stress[j] + fg[3 * i + 1] * stress[3 + j] +
+                          fg[3 * i + 2] * stress[6 + j];
+        }
       }
     }
 
-    // forces on vertices 1..3: columns of -V P Dm^-T; vertex 0 balances them
-    double h[9];
-    mju_mulMatMatT(h, p, dminv, 3, 3, 3);
-    double vol = c->volume[e];
+    // forces on vertices 1..3: columns of -P (V Dm^-1)^T; vertex 0 balances them
+    const double* b = vol_dminv_all + 9 * e;
     double f0[3] = {0, 0, 0};
     for (int k = 0; k < 3; ++k) {
       double* fk = force + 3 * el[k + 1];
       for (int i = 0; i < 3; ++i) {
-        double value = -vol * h[3 * i + k];
+        double value = -(p[3 * i] * b[3 * k] + p[3 * i + 1] * b[3 * k + 1] +
+                         p[3 * i + 2] * b[3 * k + 2]);
         fk[i] += value;
         f0[i] -= value;
       }
     }
-    mju_addTo3(force + 3 * el[0], f0);
+    double* fv0 = force + 3 * el[0];
+    fv0[0] += f0[0];
+    fv0[1] += f0[1];
+    fv0[2] += f0[2];
   }
+  c->evaluations += c->nelem;
+  c->fallbacks += fallbacks;
+  c->newton_iterations += newton_iterations;
 
+  const int* slide_start = c->slide_start.data();
+  const int* slide_jnt = c->slide_jnt.data();
+  const int* slide_dof = c->slide_dof.data();
   for (int v = 0; v < c->nvert; ++v) {
-    const VertexDofs& vd = c->dofs[v];
     const double* fv = force + 3 * v;
-    if (vd.generic) {
-      const double torque[3] = {0, 0, 0};
-      mj_applyFT(m, d, fv, torque, xpos + 3 * v, vd.body, d->qfrc_passive);
-      continue;
-    }
-    for (int j : vd.slide_jnt) {
-      d->qfrc_passive[m->jnt_dofadr[j]] += mju_dot3(d->xaxis + 3 * j, fv);
+    for (int s = slide_start[v]; s < slide_start[v + 1]; ++s) {
+      d->qfrc_passive[slide_dof[s]] += mju_dot3(d->xaxis + 3 * slide_jnt[s], fv);
     }
   }
+  for (int v : c->generic_vert) {
+    const double torque[3] = {0, 0, 0};
+    mj_applyFT(m, d, force + 3 * v, torque, xpos + 3 * v, m->flex_vertbodyid[c->vertadr + v],
+               d->qfrc_passive);
+  }
+  ++c->calls;
+  c->seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
 Corotational* Get(const mjData* d, int instance) {
@@ -424,7 +568,13 @@ void RegisterPlugin() {
     dest->plugin_data[instance] =
         reinterpret_cast<uintptr_t>(c ? new (std::nothrow) Corotational(*c) : nullptr);
   };
-  plugin.reset = +[](const mjModel* m, mjtNum* plugin_state, void* plugin_data, int instance) {};
+  plugin.reset = +[](const mjModel* m, mjtNum* plugin_state, void* plugin_data, int instance) {
+    // mj_resetData passes the value of d->plugin_data[instance]
+    Corotational* c = reinterpret_cast<Corotational*>(plugin_data);
+    if (c) {
+      c->ResetWarmStart();
+    }
+  };
   plugin.compute = +[](const mjModel* m, mjData* d, int instance, int capability_bit) {
     if (!(capability_bit & mjPLUGIN_PASSIVE)) {
       return;
@@ -443,6 +593,25 @@ void RegisterPlugin() {
 // whose version differs from the running MuJoCo (mjModel's layout is version specific).
 extern "C" __attribute__((visibility("default"))) int mjdefgrasp_corotational_header_version() {
   return mjVERSION_HEADER;
+}
+
+// Diagnostics for tests and benchmarks, of the instance whose mjData.plugin_data entry is `data`:
+// compute() calls, elements evaluated, exact fallbacks among them, Newton steps taken (rejected
+// attempts included), seconds in compute().
+// Returns 0, or -1 if `data` is 0 (instance failed to initialize).
+extern "C" __attribute__((visibility("default"))) int mjdefgrasp_corotational_stats(
+    uintptr_t data, long long* calls, long long* evaluations, long long* fallbacks,
+    long long* newton_iterations, double* seconds) {
+  const Corotational* c = reinterpret_cast<const Corotational*>(data);
+  if (!c) {
+    return -1;
+  }
+  *calls = c->calls;
+  *evaluations = c->evaluations;
+  *fallbacks = c->fallbacks;
+  *newton_iterations = c->newton_iterations;
+  *seconds = c->seconds;
+  return 0;
 }
 
 mjPLUGIN_LIB_INIT(mjdefgrasp_corotational) {

@@ -1,0 +1,74 @@
+"""``mjdefgrasp eval``: the grasp battery on one object, one or more moduli."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+from mjdefgrasp.errors import InputError
+
+DEFAULT_GRASPS = 4
+DEFAULT_OUT = "mjdefgrasp-results"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+  source = parser.add_mutually_exclusive_group()
+  source.add_argument("--grasps", type=int, default=None, help=f"number of antipodal grasps to sample (default {DEFAULT_GRASPS})")
+  source.add_argument("--grasp-file", default=None, help="grasp poses (.h5 with dataset 'poses', .npy or .csv; mesh frame)")
+  parser.add_argument("--tests", default="pickup", help="comma-separated tests (pickup)")
+  parser.add_argument("--backend", default="mujoco", choices=["mujoco"], help="simulation engine (MuJoCo C)")
+  parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
+  parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
+  parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
+  parser.add_argument("--protocol", default="paper", choices=["paper", "reference"], help="paper values or the reference code's")
+  parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _moduli(text: str | None) -> tuple[float, ...]:
+  if text is None:
+    return (2e5,)
+  try:
+    values = tuple(float(v) for v in text.split(",") if v.strip())
+  except ValueError:
+    raise InputError(f"--young must be comma-separated numbers in Pa, got {text!r}") from None
+  if not values:
+    raise InputError("--young is empty")
+  return values
+
+
+def run(args) -> int:
+  from mjdefgrasp.api import evaluate
+  from mjdefgrasp.cli.main import _material_from_args
+  from mjdefgrasp.protocol.config import ProtocolConfig
+
+  moduli = _moduli(args.young)
+  material = _material_from_args(args, moduli[0])
+  if args.jobs is not None and args.jobs < 1:
+    raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+  grasps = args.grasp_file if args.grasp_file else (args.grasps if args.grasps is not None else DEFAULT_GRASPS)
+  protocol = ProtocolConfig() if args.protocol == "paper" else ProtocolConfig.reference()
+  table = evaluate(
+    args.object,
+    young=moduli,
+    material=material,
+    grasps=grasps,
+    tests=args.tests,
+    out=args.out,
+    seed=args.seed,
+    jobs=args.jobs,
+    scale=args.scale,
+    protocol=protocol,
+    progress=not args.quiet,
+  )
+  print(summary(table))
+  print(f"\nwrote {pathlib.Path(args.out) / 'results.parquet'}, arrays/, run.json")
+  return 0
+
+
+def summary(table) -> str:
+  import pandas as pd
+
+  columns = ["young", "grasp_id", "status", "pickup_success", "stress_max", "deformation_max", "strain_energy", "gripper_sep", "num_contacts"]
+  with pd.option_context("display.width", 160, "display.max_columns", 20, "display.float_format", "{:.4g}".format):
+    return table[columns].to_string(index=False)

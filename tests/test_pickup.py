@@ -1,0 +1,120 @@
+"""Pickup on MuJoCo C: a centred grasp holds at every paper modulus; failures are classified."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjdefgrasp import InputError, Material
+from mjdefgrasp.api import evaluate
+from mjdefgrasp.dataset.schema import FEATURE_COLUMNS, TABLE_COLUMNS
+from mjdefgrasp.grasps.pose import GraspSet
+from mjdefgrasp.material import PAPER_MODULI
+from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig
+
+# Top-down grasp across the prism's 3 cm side (world y), pads centred 5 mm above its middle:
+# hand z (approach) = −world z, hand x (closing) = world y.
+TOP_DOWN = np.array([0.0, 0.70710678, 0.70710678, 0.0])
+CENTRED = np.r_[0.0, 0.0, 0.106, TOP_DOWN]
+BESIDE = np.r_[0.0, 0.10 + 0.015 + 0.04, 0.106, TOP_DOWN]  # 10 cm beside the object's side face
+
+
+@pytest.fixture(scope="module")
+def centred_runs(tmp_path_factory):
+  return evaluate(
+    "prism",
+    young=PAPER_MODULI,
+    grasps=GraspSet(poses=CENTRED[None]),
+    out=tmp_path_factory.mktemp("centred"),
+    jobs=2,
+    progress=False,
+  )
+
+
+def test_centred_grasp_picks_up_and_holds_at_every_modulus(centred_runs):
+  table = centred_runs
+  assert list(table.young) == list(PAPER_MODULI)
+  assert (table.status == "ok").all(), table[["young", "status", "failure_reason"]]
+  assert (table.pickup_success == 1.0).all()
+  # held for the whole 5 s with the object sinking less than 2 mm on the pads
+  assert (table.pickup_slip < 2e-3).all(), table[["young", "pickup_slip"]]
+  assert (table.sim_time > PickupConfig().hold_time).all()
+
+
+def test_metrics_follow_stiffness(centred_runs):
+  table = centred_runs.set_index("young")
+  for column in ("stress_max", "deformation_max", "strain_energy", *FEATURE_COLUMNS):
+    assert table[column].notna().all(), column
+  # the same force deforms a softer object more and stores more energy in it
+  assert table.deformation_max.is_monotonic_decreasing
+  assert table.strain_energy.is_monotonic_decreasing
+  assert table.loc[2e9, "deformation_max"] < 1e-5
+  assert table.loc[2e4, "deformation_max"] > 1e-4
+  np.testing.assert_allclose(table.grav_align, np.pi / 2, atol=1e-3)
+  # the jaw closes to about the prism's 3 cm width, further on a softer object
+  assert table.gripper_sep.between(0.025, 0.031).all()
+  assert table.squeeze_dist.is_monotonic_decreasing
+  # dynamic tests did not run: missing, never 0
+  assert table[["linear_instability", "angular_instability", "deformation_controllability"]].isna().all().all()
+
+
+def test_results_directory(tmp_path):
+  table = evaluate(
+    "prism", grasps=GraspSet(poses=np.stack([CENTRED, BESIDE])), out=tmp_path, jobs=1, progress=False,
+    protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)),
+  )
+  assert list(table.columns) == list(TABLE_COLUMNS)
+  disk = pd.read_parquet(tmp_path / "results.parquet")
+  pd.testing.assert_frame_equal(disk, table)
+  import h5py
+
+  with h5py.File(tmp_path / "arrays" / "prism_E2e05.h5") as f:
+    n = f["positions_at_force"].shape[1]
+    assert f["poses"].shape == (2, 7)
+    assert f["pre_contact_positions"].shape == (2, n, 3)
+    assert f["stresses_under_gravity"].shape[0] == 2
+    assert f["pure_distances"].shape == (2, 2)
+    assert f.attrs["young"] == 2e5
+  assert (tmp_path / "run.json").exists()
+
+
+def test_grasp_beside_the_object_is_no_contact(tmp_path):
+  table = evaluate(
+    "prism", grasps=GraspSet(poses=BESIDE[None]), out=tmp_path, jobs=1, progress=False,
+    protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)),
+  )
+  row = table.iloc[0]
+  assert row.status == "no_contact"
+  assert np.isnan(row.pickup_success) and np.isnan(row.stress_max) and np.isnan(row.pure_dist)
+
+
+def test_same_seed_same_results(tmp_path):
+  kwargs = dict(grasps=2, seed=7, jobs=1, progress=False, protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
+  a = evaluate("prism", out=tmp_path / "a", **kwargs)
+  b = evaluate("prism", out=tmp_path / "b", **kwargs)
+  columns = [c for c in TABLE_COLUMNS if c != "wall_time"]
+  pd.testing.assert_frame_equal(a[columns], b[columns])
+  c = evaluate("prism", out=tmp_path / "c", **{**kwargs, "seed": 8})
+  assert not np.allclose(a[["px", "py", "pz"]].to_numpy(), c[["px", "py", "pz"]].to_numpy())
+
+
+def test_interrupted_run_resumes_without_redoing_finished_grasps(tmp_path):
+  kwargs = dict(grasps=GraspSet(poses=np.stack([BESIDE, BESIDE + [0.01, 0, 0, 0, 0, 0, 0]])), jobs=1, progress=False,
+                protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
+  evaluate("prism", out=tmp_path, **kwargs)
+  stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "partial").rglob("grasp_*.npz")}
+  (tmp_path / "partial" / "prism_E2e05" / "grasp_00001.npz").unlink()  # as if killed before grasp 1 finished
+  table = evaluate("prism", out=tmp_path, **kwargs)
+  assert len(table) == 2
+  kept = tmp_path / "partial" / "prism_E2e05" / "grasp_00000.npz"
+  assert kept.stat().st_mtime_ns == stamp[kept]
+  with pytest.raises(InputError, match="different configuration"):
+    evaluate("prism", out=tmp_path, **{**kwargs, "young": 2e6})
+
+
+def test_bad_material_is_rejected_before_simulating(tmp_path):
+  with pytest.raises(InputError, match="Young"):
+    evaluate("prism", young=(2e5, -1.0), out=tmp_path, progress=False)
+  with pytest.raises(InputError, match="Poisson"):
+    evaluate("prism", material=Material(poisson=0.6), out=tmp_path)

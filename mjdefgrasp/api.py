@@ -26,15 +26,21 @@ from mjdefgrasp.grasps.sampler import sample_antipodal
 from mjdefgrasp.material import Material
 from mjdefgrasp.mesh.source import ObjectGeometry, load_object
 from mjdefgrasp.protocol.config import ProtocolConfig
+from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
+from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene import rigid
 from mjdefgrasp.scene.build import Scene, SceneConfig, build_scene
 
 
 class Test(enum.Enum):
   PICKUP = "pickup"
+  REORIENT = "reorient"
+  LINEAR = "linear"
+  ANGULAR = "angular"
 
 
-AVAILABLE_TESTS = tuple(Test)
+ALL_TESTS = tuple(Test)
+_DYNAMIC = {Test.REORIENT: DynamicTest.REORIENT, Test.LINEAR: DynamicTest.LINEAR, Test.ANGULAR: DynamicTest.ANGULAR}
 
 
 def parse_tests(text: str | tuple) -> tuple[Test, ...]:
@@ -87,15 +93,66 @@ def _grasp_model(key: str, scene: Scene, protocol: ProtocolConfig):
 
 
 def _evaluate_grasp(task):
+  """Phase 1 of a grasp: squeeze, pickup, and the forks its dynamic tests start from."""
   from mjdefgrasp.backends import mujoco_c
 
-  key, scene, protocol, grasp_id, pose = task
+  key, scene, protocol, dynamic, tests, grasp_id, pose = task
   gm = _grasp_model(key, scene, protocol)
-  result = mujoco_c.run_pickup(gm, pose)
-  return (key, grasp_id), result, gm.target_force, gm.mass
+  result, acceleration_fork, reorient_fork = mujoco_c.run_grasp(
+    gm,
+    pose,
+    pickup=Test.PICKUP in tests,
+    acceleration_fork=Test.LINEAR in tests or Test.ANGULAR in tests,
+    reorient_fork=Test.REORIENT in tests,
+    dynamic=dynamic,
+  )
+  forks = {Test.LINEAR: acceleration_fork, Test.ANGULAR: acceleration_fork, Test.REORIENT: reorient_fork}
+  return (key, grasp_id), result, {t: forks[t] for t in tests if t in _DYNAMIC}, gm.target_force, gm.mass
 
 
-def _row(obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, result, target_force: float, mass: float) -> dict:
+def _evaluate_direction(task):
+  """Phase 2: one direction of one dynamic test, from the grasp's fork."""
+  from mjdefgrasp.backends import mujoco_c
+
+  key, scene, protocol, dynamic, grasp_id, test, fork, direction = task
+  gm = _grasp_model(key, scene, protocol)
+  return (key, grasp_id), test, mujoco_c.run_direction(gm, fork, _DYNAMIC[test], direction, dynamic=dynamic)
+
+
+def _dynamic_outcome(tests, pickup_ok: dict, directions: dict, n_nodes: int, n_elements: int):
+  """Columns and reference arrays of the dynamic tests of one grasp (NaN where a test did not run)."""
+  columns = {"linear_instability": np.nan, "angular_instability": np.nan, "deformation_controllability": np.nan}
+  arrays: dict[str, np.ndarray] = {}
+  if any(t in _DYNAMIC for t in tests):
+    arrays["directions"] = DIRECTIONS.copy()
+  for test, column, name in ((Test.LINEAR, "linear_instability", "lin_acc"), (Test.ANGULAR, "angular_instability", "ang_acc")):
+    if test not in tests:
+      continue
+    runs = directions.get(test, {})
+    fail = np.full(NUM_DIRECTIONS, np.nan)
+    timed_out = np.zeros(NUM_DIRECTIONS)
+    for k, run in runs.items():
+      fail[k] = run.failure_acceleration
+      timed_out[k] = float(run.timed_out)
+    arrays[f"{name}_fail_accs"] = fail
+    arrays[f"{name}_timed_out"] = timed_out
+    if pickup_ok.get(test) and np.all(np.isfinite(fail)):
+      columns[column] = float(fail.mean())
+  if Test.REORIENT in tests:
+    runs = directions.get(Test.REORIENT, {})
+    meshes = np.full((NUM_DIRECTIONS, 4, n_nodes, 3), np.nan)
+    stresses = np.full((NUM_DIRECTIONS, 4, n_elements), np.nan)
+    deformation = np.full((NUM_DIRECTIONS, 4), np.nan)
+    for k, run in runs.items():
+      meshes[k], stresses[k], deformation[k] = run.positions, run.stresses, run.deformation
+    arrays["reorientation_meshes"] = meshes
+    arrays["reorientation_stresses"] = stresses
+    if pickup_ok.get(Test.REORIENT) and np.any(np.isfinite(deformation)):
+      columns["deformation_controllability"] = float(np.nanmax(deformation))
+  return columns, arrays
+
+
+def _row(obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, result, target_force: float, mass: float, dynamic_columns: dict) -> dict:
   row = {
     "object": obj_name,
     "material": material.model.value,
@@ -111,9 +168,7 @@ def _row(obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, res
     "stress_max": result.stress_max,
     "deformation_max": result.deformation_max,
     "strain_energy": result.strain_energy,
-    "linear_instability": np.nan,
-    "angular_instability": np.nan,
-    "deformation_controllability": np.nan,
+    **dynamic_columns,
     "target_force": target_force,
     "mass": mass,
     "pickup_slip": result.pickup_slip,
@@ -144,12 +199,13 @@ def evaluate(
   young: float | tuple[float, ...] = 2e5,
   material: Material = Material(),
   grasps: int | str | pathlib.Path | GraspSet = 4,
-  tests: str | tuple = (Test.PICKUP,),
+  tests: str | tuple = ALL_TESTS,
   out: str | pathlib.Path | None = None,
   seed: int = 0,
   jobs: int | None = None,
   scale: float = 1.0,
   protocol: ProtocolConfig = ProtocolConfig(),
+  dynamic: DynamicConfig = DynamicConfig(),
   scene_config: SceneConfig = SceneConfig(),
   progress: bool = True,
 ) -> pd.DataFrame:
@@ -160,7 +216,7 @@ def evaluate(
     young: Young's modulus or moduli [Pa] (each replaces ``material.young``).
     material: elastic model, Poisson ratio, density [kg/m³], friction, damping [s].
     grasps: number of antipodal samples, a grasp file (.h5/.npy/.csv) or a GraspSet (mesh frame).
-    tests: tests to run (``"pickup"``).
+    tests: tests to run: "pickup,reorient,linear,angular" (all by default) or a tuple of Test.
     out: output directory (results.parquet, arrays/, run.json); a temporary one if None.
     seed: seeds the grasp sampler; the simulation itself is deterministic.
     jobs: worker processes (default: all CPU cores).
@@ -179,6 +235,7 @@ def evaluate(
     "materials": [dataclasses.asdict(m) for m in materials],
     "tests": [t.value for t in tests],
     "protocol": dataclasses.asdict(protocol),
+    "dynamic": dataclasses.asdict(dynamic),
     "scene": dataclasses.asdict(scene_config),
     "seed": seed,
     "poses": hashlib.sha256(np.ascontiguousarray(grasp_set.poses).tobytes()).hexdigest(),
@@ -189,17 +246,46 @@ def evaluate(
   jobs = max(1, jobs or os.cpu_count() or 1)
 
   units, tasks, total = [], [], 0
+  scenes = {}
   for mat in materials:
     unit = unit_name(obj.name, mat.young)
     units.append(unit)
-    scene = build_scene(obj, mat, config=scene_config)
+    scenes[unit] = build_scene(obj, mat, config=scene_config)
     finished = store.finished(unit)
     total += len(grasp_set)
-    tasks += [(unit, scene, protocol, i, grasp_set.poses[i]) for i in range(len(grasp_set)) if i not in finished]
+    tasks += [(unit, i) for i in range(len(grasp_set)) if i not in finished]
   by_unit = dict(zip(units, materials))
-  for (unit, grasp_id), result, target_force, mass in _map(tasks, jobs, progress, desc=f"{obj.name} grasps", total=total):
-    row = _row(obj.name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, target_force, mass)
-    store.save_grasp(unit, grasp_id, row, _arrays(result))
+  n_nodes, n_elements = obj.tet.num_nodes, obj.tet.num_elements
+
+  with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
+    # Grasps go in chunks of `jobs`: phase 1 (squeeze, pickup, forks) for the chunk, then phase 2
+    # (every direction of every dynamic test) spread over all workers; a grasp is saved once all
+    # of it is done, so a killed run loses at most one chunk.
+    for chunk in range(0, len(tasks), jobs):
+      batch = tasks[chunk : chunk + jobs]
+      phase1 = executor.map(
+        _evaluate_grasp,
+        [(u, scenes[u], protocol, dynamic, tests, i, grasp_set.poses[i]) for u, i in batch],
+      )
+      first = {item[0]: item for item in phase1}
+      direction_tasks = [
+        (u, scenes[u], protocol, dynamic, i, test, fork, k)
+        for (u, i), (_, _, forks, _, _) in first.items()
+        for test, fork in forks.items()
+        if fork is not None
+        for k in range(NUM_DIRECTIONS)
+      ]
+      directions: dict = {}
+      for key, test, run in executor.map(_evaluate_direction, direction_tasks):
+        directions.setdefault(key, {}).setdefault(test, {})[run.direction] = run
+      for key, result, forks, target_force, mass in first.values():
+        unit, grasp_id = key
+        columns, dynamic_arrays = _dynamic_outcome(
+          tests, {t: f is not None for t, f in forks.items()}, directions.get(key, {}), n_nodes, n_elements
+        )
+        row = _row(obj.name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, target_force, mass, columns)
+        store.save_grasp(unit, grasp_id, row, {**_arrays(result), **dynamic_arrays})
+        bar.update()
 
   run_info = {
     "config": config,
@@ -219,27 +305,38 @@ def evaluate(
   return store.finalize(units, run_info=run_info, array_shapes=schema.ARRAY_SHAPES)
 
 
-def _map(tasks, jobs, progress, *, desc, total):
-  from tqdm import tqdm
+class _Executor:
+  """map() in this process (jobs = 1) or over a pool of spawned worker processes."""
 
-  bar = tqdm(total=total, initial=total - len(tasks), desc=desc, unit="grasp", disable=not progress, file=sys.stderr)
-  try:
-    if jobs == 1 or len(tasks) <= 1:
-      for task in tasks:
-        yield _evaluate_grasp(task)
-        bar.update()
-    else:
-      # Ordered results keep the output independent of scheduling; `spawn` avoids forking a
-      # process that may hold OpenGL or Warp state.
+  def __init__(self, jobs: int):
+    self.jobs = jobs
+    self.pool = None
+
+  def __enter__(self):
+    if self.jobs > 1:
       import multiprocessing
 
-      with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")) as pool:
-        for item in pool.map(_evaluate_grasp, tasks):
-          yield item
-          bar.update()
-  finally:
-    bar.close()
+      # `spawn`: never fork a process that may hold OpenGL or Warp state.
+      self.pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=multiprocessing.get_context("spawn"))
+    return self
+
+  def map(self, fn, items):
+    items = list(items)
+    if self.pool is None or len(items) <= 1:
+      return [fn(item) for item in items]
+    return list(self.pool.map(fn, items))
+
+  def __exit__(self, *exc):
+    if self.pool is not None:
+      self.pool.shutdown(cancel_futures=True)
     _WORKER_MODELS.clear()
+    return False
+
+
+def _progress(total: int, done: int, enabled: bool, desc: str):
+  from tqdm import tqdm
+
+  return tqdm(total=total, initial=done, desc=desc, unit="grasp", disable=not enabled, file=sys.stderr)
 
 
 def _plain(value):

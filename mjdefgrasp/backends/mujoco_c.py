@@ -18,12 +18,15 @@ from mjdefgrasp.hand import control, sensing
 from mjdefgrasp.hand.attach import HandIds, attach_hand
 from mjdefgrasp.hand.geometry import FRANKA
 from mjdefgrasp.hand.target import hold
+from mjdefgrasp.hand.trajectory import angular_jerk_ramp, discrete_target, linear_jerk_ramp, rotate_about_axis, spin_profile
 from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.features import GraspFeatures, grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol import squeeze as squeeze_law
 from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.protocol.directions import DIRECTIONS
+from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration, slip_force
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
 from mjdefgrasp.scene.load import load_spec
 from mjdefgrasp.tetra.tetmesh import TetMesh
@@ -164,16 +167,50 @@ class GraspRun:
     self.hold_target = hold(self.pose[None])
     self.gains = control.HandGains()
     self.squeeze = squeeze_law.initial_state(1)
+    self.target_force = gm.target_force
     self.platform_target = 0.0
     self.steps = 0
     mujoco.mj_forward(self.model, self.data)
 
+  # -- forking ------------------------------------------------------------------------------
+  def snapshot(self) -> tuple:
+    """Everything needed to continue this run elsewhere: simulator state and controller state."""
+    state = np.empty(mujoco.mj_stateSize(self.model, _STATE))
+    mujoco.mj_getState(self.model, self.data, state, _STATE)
+    return state, self.pose.copy(), self.squeeze, self.target_force, self.platform_target, self.steps
+
+  @classmethod
+  def resume(cls, gm: GraspModel, snapshot: tuple) -> GraspRun:
+    state, pose, squeeze, target_force, platform_target, steps = snapshot
+    run = cls.__new__(cls)
+    run.gm, run.model = gm, gm.model
+    run.data = mujoco.MjData(gm.model)
+    mujoco.mj_setState(run.model, run.data, state, _STATE)
+    run.pose = pose.copy()
+    run.hold_target = hold(run.pose[None])
+    run.gains = control.HandGains()
+    run.squeeze, run.target_force, run.platform_target, run.steps = squeeze, target_force, platform_target, steps
+    mujoco.mj_forward(run.model, run.data)
+    return run
+
+  def fork(self) -> Fork:
+    data, ids = self.data, self.gm.hand
+    rotation = data.xmat[ids.hand_body].reshape(3, 3)
+    pads = data.site_xpos[ids.pad_sites]
+    tips = pads + (FRANKA.distal_edge_z - FRANKA.pad_centre_z) * rotation[:, 2][None]
+    state = np.empty(mujoco.mj_stateSize(self.model, _STATE))
+    mujoco.mj_getState(self.model, data, state, _STATE)
+    return Fork(
+      state=state,
+      hand_pose=self.pose.copy(),
+      object_com=object_com(self.gm, data),
+      fingertip_midpoint=tips.mean(axis=0),
+      finger_positions=data.qpos[ids.finger_qpos].copy(),
+    )
+
   # -- measurements -------------------------------------------------------------------------
   def contacts(self) -> sensing.FingerContacts:
-    gm = self.gm
-    if gm.object_geoms is None:
-      return sensing.finger_contacts(self.model, self.data, gm.hand, flex_id=gm.flex_id)
-    return sensing.finger_contacts(self.model, self.data, gm.hand, object_geoms=gm.object_geoms)
+    return _contacts(self.gm, self.model, self.data)
 
   def object_on_platform(self) -> bool:
     contact = self.data.contact
@@ -201,7 +238,7 @@ class GraspRun:
       finger_velocity=data.qvel[ids.finger_dofs][None],
       finger_force=contacts.normal_force[None],
       in_contact=contacts.in_contact[None],
-      target_force=np.array([gm.target_force]),
+      target_force=np.array([self.target_force]),
       config=gm.protocol.squeeze,
     )
     data.ctrl[ids.finger_actuators] = ctrl[0]
@@ -228,55 +265,85 @@ class GraspRun:
     return int(sum(self.data.warning[i].number for i in (mujoco.mjtWarning.mjWARN_BADQACC,)))
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Fork:
+  """A grasp's state right after pickup, from which each direction of a dynamic test starts.
+
+  state: mj_getState (INTEGRATION: positions, velocities, controls, warm start, equality flags).
+  hand_pose: the hand's commanded pose then [m, quaternion], shape (7,).
+  object_com: object centre of mass then, world [m], shape (3,).
+  fingertip_midpoint: midpoint between the fingertips (distal pad edges), world [m], shape (3,).
+  finger_positions: finger joint positions to freeze at [m], shape (2,).
+  """
+
+  state: np.ndarray
+  hand_pose: np.ndarray
+  object_com: np.ndarray
+  fingertip_midpoint: np.ndarray
+  finger_positions: np.ndarray
+
+
 def run_pickup(gm: GraspModel, pose_mesh: np.ndarray) -> PickupResult:
+  """The pickup test alone (see run_grasp)."""
+  return run_grasp(gm, pose_mesh, pickup=True)[0]
+
+
+def run_grasp(
+  gm: GraspModel,
+  pose_mesh: np.ndarray,
+  *,
+  pickup: bool = True,
+  acceleration_fork: bool = False,
+  reorient_fork: bool = False,
+  dynamic: DynamicConfig = DynamicConfig(),
+) -> tuple[PickupResult, Fork | None, Fork | None]:
   """Squeeze to F_p, measure the features, lower the platform, hold; all bounded in simulated time.
 
-  pose_mesh: grasp pose [px py pz qw qx qy qz] in the object-mesh frame.
+  Args:
+    pose_mesh: grasp pose [px py pz qw qx qy qz] in the object-mesh frame.
+    pickup: run the pickup test's full hold and compute its metrics.
+    acceleration_fork: also return the state after pickup at F_p (linear/angular tests).
+    reorient_fork: also return the state after a pickup at max(F_p, F_slip) (reorientation);
+      the squeeze is forked at F_p convergence, not re-simulated.
+  Returns:
+    (result, acceleration fork or None, reorientation fork or None); a fork is None when its
+    pickup failed.
   """
   started = wallclock.perf_counter()
   pose_world = np.asarray(pose_mesh, dtype=np.float64).copy()
   pose_world[:3] += gm.offset
   run = GraspRun(gm, pose_world)
   result = PickupResult(status=GraspStatus.OK)
+  forks = [None, None]
   try:
-    _simulate_pickup(run, result)
+    converged = _squeeze(run, result)
+    if converged:
+      squeezed = run.snapshot()
+      if pickup or acceleration_fork:
+        forks[0] = _lift(run, result, full_hold=pickup, fork=acceleration_fork, dynamic=dynamic)
+      # A grasp that dropped the object in pickup has no dynamic results (NaN, not a number from
+      # a stronger squeeze the pickup never had).
+      if reorient_fork and result.status is GraspStatus.OK:
+        forks[1] = _reorient_fork(gm, squeezed, dynamic)
   except _Diverged as diverged:
     result = PickupResult(status=GraspStatus.SIM_FAILED, failure_reason=diverged.reason, features=result.features)
+    forks = [None, None]
   result.sim_time = float(run.data.time)
   result.wall_time = wallclock.perf_counter() - started
   result.solver_warnings = run.solver_warnings()
-  return result
+  return result, forks[0], forks[1]
 
 
-def _simulate_pickup(run: GraspRun, result: PickupResult) -> None:
+def _squeeze(run: GraspRun, result: PickupResult) -> bool:
+  """Closes and squeezes to F_p; fills the features and at-force arrays. False on failure."""
   gm, data = run.gm, run.data
   cfg = gm.protocol
-  dt = run.model.opt.timestep
   if run.hand_touches_object():
     result.status, result.failure_reason = GraspStatus.INITIAL_COLLISION, "hand intersects the object at the grasp pose"
-    return
-
-  # Close and squeeze.
-  phase = squeeze_law.SqueezePhase
-  contacts = run.contacts()
-  while True:
-    state = run.squeeze
-    if state.phase[0] == phase.CONVERGED:
-      break
-    if state.phase[0] == phase.CLOSING:
-      if data.time > cfg.squeeze.close_timeout or np.any(
-        (data.qpos[gm.hand.finger_qpos] <= 1e-4) & ~contacts.in_contact
-      ):
-        result.status = GraspStatus.NO_CONTACT
-        result.failure_reason = "a finger closed without touching the object"
-        return
-    elif data.time - state.contact_time[0] > cfg.squeeze.squeeze_timeout:
-      result.status = GraspStatus.SQUEEZE_TIMEOUT
-      result.failure_reason = f"force did not converge within {cfg.squeeze.squeeze_timeout:g} s"
-      return
-    run.step(contacts)
-    contacts = run.contacts()
-
+    return False
+  contacts = _squeeze_until_converged(run, result)
+  if contacts is None:
+    return False
   result.squeeze_time = float(data.time)
   at_force = node_positions(gm, data)
   features = _features(run, contacts)
@@ -299,14 +366,46 @@ def _simulate_pickup(run: GraspRun, result: PickupResult) -> None:
     pre_contact_se=np.asarray(pre.strain_energy),
     se_at_force=np.asarray(force.strain_energy),
   )
+  del cfg
+  return True
 
-  # Pickup: lower the platform at constant speed, then hold.
+
+def _squeeze_until_converged(run: GraspRun, result: PickupResult | None) -> sensing.FingerContacts | None:
+  gm, data, cfg = run.gm, run.data, run.gm.protocol.squeeze
+  phase = squeeze_law.SqueezePhase
+  contacts = run.contacts()
+  while run.squeeze.phase[0] != phase.CONVERGED:
+    state = run.squeeze
+    if state.phase[0] == phase.CLOSING:
+      if data.time > cfg.close_timeout or np.any((data.qpos[gm.hand.finger_qpos] <= 1e-4) & ~contacts.in_contact):
+        if result is not None:
+          result.status = GraspStatus.NO_CONTACT
+          result.failure_reason = "a finger closed without touching the object"
+        return None
+    elif data.time - state.contact_time[0] > cfg.squeeze_timeout:
+      if result is not None:
+        result.status = GraspStatus.SQUEEZE_TIMEOUT
+        result.failure_reason = f"force did not converge within {cfg.squeeze_timeout:g} s"
+      return None
+    run.step(contacts)
+    contacts = run.contacts()
+  return contacts
+
+
+def _lift(run: GraspRun, result: PickupResult, *, full_hold: bool, fork: bool, dynamic: DynamicConfig) -> Fork | None:
+  """Lowers the platform at constant speed and holds; returns the fork taken fork_delay after the
+  platform reached its lowest point (None if not asked for or if the object was dropped by then)."""
+  gm, data = run.gm, run.data
+  cfg = gm.protocol
   t0 = float(data.time)
   lowering = cfg.pickup.lowering_time
-  end = t0 + lowering + cfg.pickup.hold_time
+  fork_time = t0 + lowering + dynamic.fork_delay
+  end = t0 + lowering + (cfg.pickup.hold_time if full_hold else dynamic.fork_delay)
   relative0 = None
+  taken = None
   lost_since = np.full(2, np.nan)
   steps_off_platform = 0
+  contacts = run.contacts()
   while data.time < end:
     run.platform_target = -min(cfg.pickup.platform_speed * (data.time - t0), cfg.pickup.platform_drop)
     run.step(contacts)
@@ -316,13 +415,22 @@ def _simulate_pickup(run: GraspRun, result: PickupResult) -> None:
       result.status = GraspStatus.DROPPED
       result.failure_reason = "a finger lost all contact during pickup"
       result.pickup_success = 0.0
-      return
+      return None
     off = not run.object_on_platform()
     steps_off_platform = steps_off_platform + 1 if off else 0
     if relative0 is None and data.time >= t0 + lowering:
       relative0 = _object_on_pads(run)
-    if cfg.pickup.success_rule is PickupSuccessRule.REFERENCE_STEPS and steps_off_platform >= cfg.pickup.reference_steps:
+    if fork and taken is None and data.time >= fork_time - 1e-9:
+      taken = run.fork() if off else None
+    if (
+      full_hold
+      and cfg.pickup.success_rule is PickupSuccessRule.REFERENCE_STEPS
+      and steps_off_platform >= cfg.pickup.reference_steps
+      and (taken is not None or not fork)
+    ):
       break
+  if not full_hold:
+    return taken
 
   lifted = not run.object_on_platform()
   result.pickup_success = float(lifted and bool(np.all(contacts.in_contact)))
@@ -342,6 +450,31 @@ def _simulate_pickup(run: GraspRun, result: PickupResult) -> None:
     result.stress_max = float(gravity.stress_max)
     result.strain_energy = float(gravity.strain_energy)
     result.deformation_max = float(max_deformation(gm.pre_contact_positions, under_gravity))
+  return taken
+
+
+def _reorient_fork(gm: GraspModel, squeezed, dynamic: DynamicConfig) -> Fork | None:
+  """From the F_p-converged state: raise the squeeze to max(F_p, F_slip), pick up, fork."""
+  run = GraspRun.resume(gm, squeezed)
+  contacts = run.contacts()
+  points = np.concatenate([p for p in contacts.points if len(p)]) if np.any(contacts.count) else np.zeros((0, 3))
+  rotation = run.data.xmat[gm.hand.hand_body].reshape(3, 3)
+  f_slip = slip_force(
+    contact_points=points,
+    object_com=object_com(gm, run.data),
+    closing_axis=rotation[:, 0],
+    mass=gm.mass,
+    gravity=float(np.linalg.norm(gm.model.opt.gravity)),
+    friction=gm.material.friction,
+    target_force=gm.target_force,
+    config=dynamic.reorient,
+  )
+  run.squeeze = squeeze_law.raise_target(run.squeeze, time=run.data.time, previous_target=np.array([run.target_force]))
+  run.target_force = f_slip
+  scratch = PickupResult(status=GraspStatus.OK)
+  if _squeeze_until_converged(run, scratch) is None:
+    return None
+  return _lift(run, scratch, full_hold=False, fork=True, dynamic=dynamic)
 
 
 def _object_on_pads(run: GraspRun) -> np.ndarray:
@@ -370,3 +503,138 @@ def _features(run: GraspRun, contacts: sensing.FingerContacts) -> GraspFeatures:
     separation=run.separation(),
   )
 
+
+
+@dataclasses.dataclass(kw_only=True)
+class DirectionResult:
+  """One direction of one dynamic test.
+
+  failure_acceleration: [m/s²] or [rad/s²] (linear/angular; the cap when never lost);
+  timed_out: the ramp reached its end without contact loss; positions: node positions at the
+  recorded angles, mesh frame [m], shape (4, n, 3) (reorientation; NaN after a drop);
+  stresses: von Mises at those states [Pa], shape (4, T); deformation: [m], shape (4,).
+  """
+
+  test: DynamicTest
+  direction: int
+  failure_acceleration: float = np.nan
+  timed_out: bool = False
+  positions: np.ndarray | None = None
+  stresses: np.ndarray | None = None
+  deformation: np.ndarray | None = None
+  failure_reason: str = ""
+  sim_time: float = 0.0
+  wall_time: float = 0.0
+
+
+class _DynamicConditions:
+  """Gravity off (acceleration tests) and the platform out of play, restored on exit.
+
+  Both are model fields (one model serves every grasp of a worker), so each run sets them
+  explicitly rather than relying on what a previous run left.
+  """
+
+  def __init__(self, gm: GraspModel, *, gravity: bool):
+    self.gm, self.gravity = gm, gravity
+
+  def __enter__(self):
+    model, platform = self.gm.model, self.gm.platform_geom
+    self.saved = (model.opt.gravity.copy(), int(model.geom_contype[platform]), int(model.geom_conaffinity[platform]))
+    if not self.gravity:
+      model.opt.gravity[:] = 0.0
+    model.geom_contype[platform] = 0
+    model.geom_conaffinity[platform] = 0
+    return self
+
+  def __exit__(self, *exc):
+    model, platform = self.gm.model, self.gm.platform_geom
+    model.opt.gravity[:], model.geom_contype[platform], model.geom_conaffinity[platform] = self.saved
+    return False
+
+
+def run_direction(
+  gm: GraspModel, fork: Fork, test: DynamicTest, direction: int, *, dynamic: DynamicConfig = DynamicConfig()
+) -> DirectionResult:
+  """Runs one direction of a dynamic test from a fork, fingers frozen, bounded in simulated time."""
+  started = wallclock.perf_counter()
+  axis = DIRECTIONS[direction]
+  model = gm.model
+  ids = gm.hand
+  data = mujoco.MjData(model)
+  mujoco.mj_setState(model, data, fork.state, _STATE)
+  result = DirectionResult(test=test, direction=direction)
+  dt = model.opt.timestep
+  t0 = float(data.time)
+  pose0 = fork.hand_pose[None]
+  if test is DynamicTest.LINEAR:
+    cfg = dynamic.linear
+    trajectory = lambda t: linear_jerk_ramp(t - t0, pose0=pose0, direction=axis[None], jerk=cfg.jerk, max_acceleration=cfg.max_acceleration)  # noqa: E731
+    duration = cfg.duration
+  elif test is DynamicTest.ANGULAR:
+    cfg = dynamic.angular
+    trajectory = lambda t: angular_jerk_ramp(  # noqa: E731
+      t - t0, pose0=pose0, axis=axis[None], pivot=fork.fingertip_midpoint[None], jerk=cfg.jerk, max_acceleration=cfg.max_acceleration
+    )
+    duration = cfg.duration
+  else:
+    cfg = dynamic.reorient
+    trajectory = lambda t: rotate_about_axis(  # noqa: E731
+      t - t0, pose0=pose0, axis=axis[None], pivot=fork.object_com[None], angular_speed=cfg.angular_speed,
+      max_angle=cfg.angles[-1], spin_up_time=cfg.spin_up_time,
+    )
+    ramp_angle = 0.5 * cfg.angular_speed * cfg.spin_up_time
+    duration = cfg.spin_up_time + (cfg.angles[-1] - ramp_angle) / cfg.angular_speed + dt
+    n, t_count = gm.reference.num_nodes, gm.reference.num_elements
+    result.positions = np.full((len(cfg.angles), n, 3), np.nan)
+    result.stresses = np.full((len(cfg.angles), t_count), np.nan)
+    result.deformation = np.full(len(cfg.angles), np.nan)
+    recorded = 0
+
+  grace = gm.protocol.pickup.contact_loss_grace
+  gains = control.HandGains()
+  lost_since = np.full(2, np.nan)
+  loss_time = np.nan
+  with _DynamicConditions(gm, gravity=test is DynamicTest.REORIENT):
+    for lock, adr, q in zip(ids.finger_locks, ids.finger_qpos, fork.finger_positions):
+      model.eq_data[lock, 0] = q - model.qpos0[adr]
+      data.eq_active[lock] = 1
+    steps = int(np.ceil(duration / dt))
+    try:
+      for step in range(steps):
+        target = discrete_target(trajectory, data.time, dt)
+        control.apply_hand_control(model, data, ids, target, gains)
+        mujoco.mj_step(model, data)
+        if step % _CHECK_EVERY == 0 and not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+          raise _Diverged("non-finite state (NaN or inf)")
+        contacts = _contacts(gm, model, data)
+        lost_since = np.where(contacts.in_contact, np.nan, np.where(np.isnan(lost_since), data.time, lost_since))
+        if np.any(data.time - lost_since > grace):
+          loss_time = float(np.nanmin(lost_since)) - t0
+          break
+        if test is DynamicTest.REORIENT:
+          theta = spin_profile(np.array([data.time - t0]), cfg.angular_speed, cfg.angles[-1], cfg.spin_up_time)[0][0]
+          while recorded < len(cfg.angles) and theta >= cfg.angles[recorded] - 1e-9:
+            nodes = node_positions(gm, data)
+            result.positions[recorded] = nodes - gm.offset
+            result.stresses[recorded] = stress_summary(gm.material, gm.reference, nodes).von_mises
+            result.deformation[recorded] = max_deformation(gm.pre_contact_positions, nodes)
+            recorded += 1
+          if recorded == len(cfg.angles):
+            break
+    except _Diverged as diverged:
+      result.failure_reason = diverged.reason
+    finally:
+      data.eq_active[ids.finger_locks] = 0
+  if test is not DynamicTest.REORIENT and not result.failure_reason:
+    result.failure_acceleration, result.timed_out = failure_acceleration(loss_time, cfg)
+  elif test is DynamicTest.REORIENT and not np.isnan(loss_time):
+    result.failure_reason = "the object slipped out during reorientation"
+  result.sim_time = float(data.time - t0)
+  result.wall_time = wallclock.perf_counter() - started
+  return result
+
+
+def _contacts(gm: GraspModel, model: mujoco.MjModel, data: mujoco.MjData) -> sensing.FingerContacts:
+  if gm.object_geoms is None:
+    return sensing.finger_contacts(model, data, gm.hand, flex_id=gm.flex_id)
+  return sensing.finger_contacts(model, data, gm.hand, object_geoms=gm.object_geoms)

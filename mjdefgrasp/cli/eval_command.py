@@ -9,6 +9,8 @@ import sys
 from mjdefgrasp.errors import InputError
 
 DEFAULT_GRASPS = 4
+DEFAULT_OBJECT = "prism"
+QUICK_TESTS = "pickup"
 DEFAULT_OUT = "mjdefgrasp-results"
 
 
@@ -16,7 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   source = parser.add_mutually_exclusive_group()
   source.add_argument("--grasps", type=int, default=None, help=f"number of antipodal grasps to sample (default {DEFAULT_GRASPS})")
   source.add_argument("--grasp-file", default=None, help="grasp poses (.h5 with dataset 'poses', .npy or .csv; mesh frame)")
-  parser.add_argument("--tests", default="pickup", help="comma-separated tests (pickup)")
+  parser.add_argument(
+    "--tests",
+    default=None,
+    help="comma-separated tests: pickup,reorient,linear,angular (default: all four; with no OBJECT, the quick demo runs pickup only)",
+  )
   parser.add_argument("--backend", default="mujoco", choices=["mujoco"], help="simulation engine (MuJoCo C)")
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
@@ -38,7 +44,7 @@ def _moduli(text: str | None) -> tuple[float, ...]:
 
 
 def run(args) -> int:
-  from mjdefgrasp.api import evaluate
+  from mjdefgrasp.api import ALL_TESTS, evaluate
   from mjdefgrasp.cli.main import _material_from_args
   from mjdefgrasp.protocol.config import ProtocolConfig
 
@@ -47,13 +53,17 @@ def run(args) -> int:
   if args.jobs is not None and args.jobs < 1:
     raise InputError(f"--jobs must be at least 1, got {args.jobs}")
   grasps = args.grasp_file if args.grasp_file else (args.grasps if args.grasps is not None else DEFAULT_GRASPS)
+  # `mjdefgrasp eval` alone is the quick demo (pickup of a few grasps on the default prism);
+  # naming an object runs the whole battery unless --tests says otherwise.
+  tests = args.tests or (QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS))
+  obj = args.object or DEFAULT_OBJECT
   protocol = ProtocolConfig() if args.protocol == "paper" else ProtocolConfig.reference()
   table = evaluate(
-    args.object,
+    obj,
     young=moduli,
     material=material,
     grasps=grasps,
-    tests=args.tests,
+    tests=tests,
     out=args.out,
     seed=args.seed,
     jobs=args.jobs,
@@ -69,6 +79,7 @@ def run(args) -> int:
 def summary(table) -> str:
   import pandas as pd
 
-  columns = ["young", "grasp_id", "status", "pickup_success", "stress_max", "deformation_max", "strain_energy", "gripper_sep", "num_contacts"]
+  columns = ["young", "grasp_id", "status", "pickup_success", "stress_max", "deformation_max", "strain_energy",
+             "linear_instability", "angular_instability", "deformation_controllability", "gripper_sep", "num_contacts"]
   with pd.option_context("display.width", 160, "display.max_columns", 20, "display.float_format", "{:.4g}".format):
     return table[columns].to_string(index=False)

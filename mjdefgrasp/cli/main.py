@@ -34,7 +34,7 @@ def _add_object_args(parser: argparse.ArgumentParser, *, required: bool) -> None
   parser.add_argument(
     "object",
     nargs=None if required else "?",
-    default=None if required else "prism",
+    default=None,
     help="primitive name (prism, spheroid, cup, ring, flask, cylinder, sphere_flat, cone, torus) or mesh file",
   )
   parser.add_argument("--scale", type=float, default=1.0, help="factor from file units to metres (0.001 for mm)")

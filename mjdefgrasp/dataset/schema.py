@@ -88,7 +88,9 @@ ARRAY_SHAPES = {
   "directions": ("N", "D", 3),
   "lin_acc_fail_accs": ("N", "D"),
   "ang_acc_fail_accs": ("N", "D"),
-  "timed_out": ("N", "D"),
+  "timed_out": ("N", "D"),  # DefGraspSim's name in its per-test files; ours, per test:
+  "lin_acc_timed_out": ("N", "D"),
+  "ang_acc_timed_out": ("N", "D"),
   "reorientation_meshes": ("N", "D", 4, "n", 3),
   "reorientation_stresses": ("N", "D", 4, "T"),
 }

@@ -32,6 +32,8 @@ class SqueezeState:
   filtered_force: low-passed closing-axis contact force per finger [N], shape (nworld, 2).
   integral: integral correction per finger [N], shape (nworld, 2).
   within_since: start of the current within-tolerance stretch [s], NaN if outside, shape (nworld,).
+  ramp_from: per-finger set point the ramp starts from [N], shape (nworld,) (0 at first contact;
+    the current set point when the target force is raised, e.g. to F_slip).
   converged_time: [s], NaN before convergence, shape (nworld,).
   """
 
@@ -42,6 +44,7 @@ class SqueezeState:
   integral: np.ndarray
   within_since: np.ndarray
   converged_time: np.ndarray
+  ramp_from: np.ndarray
 
 
 def initial_state(nworld: int) -> SqueezeState:
@@ -54,6 +57,20 @@ def initial_state(nworld: int) -> SqueezeState:
     integral=np.zeros((nworld, 2)),
     within_since=nan.copy(),
     converged_time=nan.copy(),
+    ramp_from=np.zeros(nworld),
+  )
+
+
+def raise_target(state: SqueezeState, *, time: float, previous_target: np.ndarray) -> SqueezeState:
+  """Restarts the force ramp at `time` from the set point of `previous_target` (F [N], (nworld,))."""
+  nworld = len(state.phase)
+  return dataclasses.replace(
+    state,
+    phase=np.full(nworld, SqueezePhase.SQUEEZING, dtype=np.int64),
+    contact_time=np.full(nworld, float(time)),
+    within_since=np.full(nworld, np.nan),
+    converged_time=np.full(nworld, np.nan),
+    ramp_from=0.5 * np.asarray(previous_target, dtype=np.float64),
   )
 
 
@@ -105,7 +122,7 @@ def squeeze_step(
   # Squeezing and holding: ramped feed-forward plus integral of the filtered force error.
   ramp = np.clip((time - contact_time) / config.force_ramp_time, 0.0, 1.0)
   ramp = np.where(np.isnan(ramp), 0.0, ramp)
-  command = (set_point * ramp)[:, None]
+  command = (state.ramp_from + (set_point - state.ramp_from) * ramp)[:, None]
   active = phase != SqueezePhase.CLOSING
   integral = np.where(
     active[:, None], state.integral + config.integral_gain * (command - filtered) * timestep, 0.0
@@ -134,4 +151,5 @@ def squeeze_step(
     integral=integral,
     within_since=within_since,
     converged_time=converged_time,
+    ramp_from=state.ramp_from,
   )

@@ -1,0 +1,684 @@
+"""MuJoCo Warp backend: squeeze and pickup of many grasps of one (object, E) as worlds of one batch.
+
+The static part is shared with the MuJoCo C backend: `mujoco_c.prepare` compiles the scene with
+the hand and lets the object settle (one world, on the CPU, once per (object, E)); its settled
+state seeds every world. The co-rotational plugin is stripped from the model MuJoCo Warp runs
+and replaced by its Warp kernel (`elasticity.warp_passive`).
+
+Per step, everything runs on the device with no host round trip: the squeeze law, the hand's
+computed-torque control and the platform set point (`warp_kernels`), `mujoco_warp.step`, the
+per-finger contact reduction and the per-world phase checks of `mujoco_c._simulate_pickup`. Steps
+run in chunks (captured as one CUDA graph on CUDA); the host looks at the batch only between
+chunks (all worlds finished? a buffer overflowed?) and at the end, where the metrics and features
+are computed from node positions captured on the device at each world's phase boundaries.
+
+Every world runs until the last one finishes: a world that finished keeps being stepped (its
+results were captured when it finished) — the cost of one batch.
+
+Buffers (contacts, constraint rows, CCD) are sized from the model and the settled contact count
+(`buffer_sizes`); any overflow MuJoCo Warp flags is detected at the next chunk boundary and the
+whole batch is re-run with larger buffers (`BatchReport.reruns`), so contacts are never dropped
+silently. Solver-iteration saturation is counted per world (`PickupResult.solver_warnings`: steps
+at which the constraint solver stopped at `iterations`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import time as wallclock
+
+import mujoco
+import numpy as np
+import warp as wp
+
+import mujoco_warp as mjw
+from mujoco_warp._src.types import OverflowType
+
+from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.dataset.schema import GraspStatus
+from mjdefgrasp.elasticity import warp_passive
+from mjdefgrasp.errors import InputError, SimulationError
+from mjdefgrasp.hand import control
+from mjdefgrasp.hand.attach import attach_hand
+from mjdefgrasp.hand.control import hand_bodies
+from mjdefgrasp.hand.geometry import FRANKA
+from mjdefgrasp.material import ElasticModel
+from mjdefgrasp.metrics.deformation import max_deformation
+from mjdefgrasp.metrics.features import grasp_features
+from mjdefgrasp.metrics.stress import stress_summary
+from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.scene.build import FLEX_NAME, Scene
+from mjdefgrasp.scene.load import load_spec
+
+PickupResult = mujoco_c.PickupResult
+
+# Overflows a larger buffer cures (the batch is re-run); the others are reported.
+BUFFER_OVERFLOWS = (
+  OverflowType.NEFC | OverflowType.NJMAX_NNZ | OverflowType.BROADPHASE | OverflowType.NARROWPHASE | OverflowType.CCD
+)
+# The C backend checks divergence every this many steps; the chunk length must be a multiple.
+CHECK_EVERY = 10
+# Contacts per world as a multiple of the settled object's platform contacts: the platform and
+# each pad can touch at most about one resting footprint's worth of the object's surface.
+CONTACTS_PER_SETTLED_CONTACT = 3
+MIN_CONTACTS = 64
+# Each re-run after an overflow multiplies the overflowing buffers by this.
+GROWTH = 2
+MAX_RERUNS = 6
+# Steps beyond the longest possible protocol before a world counts as stuck (a safety net).
+EXTRA_STEPS = 100
+
+
+class Device(str, enum.Enum):
+  CUDA = "cuda"
+  CPU = "cpu"
+
+
+def cuda_available() -> bool:
+  return wp.is_cuda_available()
+
+
+def auto_backend() -> str:
+  """`--backend auto`: "warp" when a CUDA device exists, "mujoco_c" otherwise."""
+  return "warp" if cuda_available() else "mujoco_c"
+
+
+def resolve_device(device: str | Device) -> str:
+  try:
+    device = Device(device)
+  except ValueError:
+    raise InputError(f"unknown device {device!r}; choose cuda or cpu") from None
+  if device is Device.CUDA and not cuda_available():
+    raise InputError("--device cuda: Warp finds no CUDA device (no GPU or no driver); use --device cpu")
+  return device.value
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BufferSizes:
+  """MuJoCo Warp buffer sizes, per world.
+
+  nconmax: contacts (pooled over the batch: nworld × nconmax in all).
+  nccdmax: contacts from the CCD / flex narrow phase (≤ nconmax).
+  njmax: constraint rows.
+  njmax_nnz: non-zeros of the sparse constraint Jacobian; None: MuJoCo Warp's bound from the others.
+  """
+
+  nconmax: int
+  nccdmax: int
+  njmax: int
+  njmax_nnz: int | None = None
+
+  def grown(self, overflow: int, *, current_nnz: int) -> BufferSizes:
+    """Sizes after an overflow with bitmask `overflow` (OverflowType)."""
+    nconmax, nccdmax, njmax, nnz = self.nconmax, self.nccdmax, self.njmax, self.njmax_nnz
+    if overflow & (OverflowType.BROADPHASE | OverflowType.NARROWPHASE):
+      nconmax *= GROWTH
+      nccdmax *= GROWTH
+      njmax *= GROWTH  # more contacts, more rows
+    if overflow & OverflowType.CCD:
+      nccdmax *= GROWTH
+      nconmax = max(nconmax, nccdmax)
+    if overflow & OverflowType.NEFC:
+      njmax *= GROWTH
+    if overflow & OverflowType.NJMAX_NNZ or (nnz is not None and njmax != self.njmax):
+      nnz = GROWTH * max(current_nnz, nnz or 0)
+    return BufferSizes(nconmax=nconmax, nccdmax=min(nccdmax, nconmax), njmax=njmax, njmax_nnz=nnz)
+
+
+def buffer_sizes(model: mujoco.MjModel, *, settled_contacts: int) -> BufferSizes:
+  """Sizes from the model and the settled object's contact count (verified at run time)."""
+  nconmax = max(MIN_CONTACTS, CONTACTS_PER_SETTLED_CONTACT * settled_contacts)
+  condim = int(max(model.geom_condim.max(initial=1), model.flex_condim.max(initial=1)))
+  rows_per_contact = condim if model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else max(1, 2 * (condim - 1))
+  limited = int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
+  equality_rows = sum(_EQUALITY_ROWS[int(t)] for t in model.eq_type)
+  njmax = nconmax * rows_per_contact + limited + equality_rows
+  return BufferSizes(nconmax=nconmax, nccdmax=nconmax, njmax=njmax)
+
+
+_EQUALITY_ROWS = {
+  int(mujoco.mjtEq.mjEQ_CONNECT): 3,
+  int(mujoco.mjtEq.mjEQ_WELD): 6,
+  int(mujoco.mjtEq.mjEQ_JOINT): 1,
+  int(mujoco.mjtEq.mjEQ_TENDON): 1,
+  int(mujoco.mjtEq.mjEQ_FLEX): 0,  # flex equalities add one row per edge; none in grasp scenes
+}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class WarpGraspModel:
+  """Static per-(object, material) data of the Warp backend.
+
+  grasp: the C backend's GraspModel (ids, settled state, target force, reference mesh).
+  model: the same scene compiled without C plugins, the model MuJoCo Warp runs.
+  settled: MjData of `model` at the settled state (hand parked), the seed of every world.
+  settled_contacts: contacts in the settled state (object on the platform).
+  """
+
+  grasp: mujoco_c.GraspModel
+  model: mujoco.MjModel
+  settled: mujoco.MjData
+  settled_contacts: int
+
+
+def prepare(scene: Scene, protocol: ProtocolConfig) -> WarpGraspModel:
+  """Settles the object on MuJoCo C (shared by all grasps) and compiles the Warp model."""
+  if scene.material.model is ElasticModel.RIGID:
+    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco_c for rigid")
+  gm = mujoco_c.prepare(scene, protocol)
+  spec = load_spec(scene)
+  attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
+  warp_passive.strip_for_warp(spec)
+  model = spec.compile()
+  if model.nq != gm.model.nq or model.nv != gm.model.nv or model.nu != gm.model.nu:
+    raise SimulationError("stripping the C plugin changed the model's dimensions")
+  c_data = mujoco.MjData(gm.model)
+  mujoco.mj_setState(gm.model, c_data, gm.settled_state, mujoco_c._STATE)
+  settled = mujoco.MjData(model)
+  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+    getattr(settled, name)[:] = getattr(c_data, name)
+  settled.time = 0.0
+  mujoco.mj_forward(model, settled)
+  return WarpGraspModel(grasp=gm, model=model, settled=settled, settled_contacts=int(settled.ncon))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BatchReport:
+  """How a batch ran.
+
+  nworld: worlds in the one batch; device: Warp device; sizes: buffer sizes of the final run;
+  reruns: (overflow bitmask, sizes before) of each run abandoned for an overflow; steps: steps of
+  the final run; wall_time: [s], all runs; saturated_steps: per world, steps at which the solver
+  hit its iteration cap, shape (nworld,); other_overflows: bitmask of non-buffer overflows seen
+  (iterations, line search); peak_memory: device memory high-water mark [bytes] (CUDA mempool;
+  0 on the CPU).
+  """
+
+  nworld: int
+  device: str
+  sizes: BufferSizes
+  reruns: tuple[tuple[int, BufferSizes], ...]
+  steps: int
+  wall_time: float
+  saturated_steps: np.ndarray
+  other_overflows: int
+  peak_memory: int
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BatchOutcome:
+  results: list[PickupResult]
+  report: BatchReport
+
+
+def run_pickup_batch(
+  scene: Scene | WarpGraspModel,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  device: str = "cuda",
+) -> list[PickupResult]:
+  """Squeeze + pickup of every pose (N, 7) [px py pz qw qx qy qz], mesh frame, as N worlds of one batch.
+
+  The same PickupResult (statuses, metrics, features, arrays) as `mujoco_c.run_pickup` per pose.
+  """
+  return simulate_pickup_batch(scene, poses_mesh, protocol, device=device).results
+
+
+def simulate_pickup_batch(
+  scene: Scene | WarpGraspModel,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  device: str = "cuda",
+  sizes: BufferSizes | None = None,
+  chunk_steps: int = 200,
+  capture_graph: bool | None = None,
+) -> BatchOutcome:
+  """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
+
+  chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run each
+  chunk as one CUDA graph (default: on CUDA).
+  """
+  poses = np.asarray(poses_mesh, dtype=np.float64)
+  if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
+    raise InputError(f"grasp poses must be an (N, 7) array of finite numbers, got shape {poses.shape}")
+  if chunk_steps <= 0 or chunk_steps % CHECK_EVERY:
+    raise InputError(f"chunk_steps must be a positive multiple of {CHECK_EVERY}, got {chunk_steps}")
+  device = resolve_device(device)
+  wgm = scene if isinstance(scene, WarpGraspModel) else prepare(scene, protocol)
+  if wgm.grasp.protocol != protocol:
+    raise InputError("the prepared model was settled under a different protocol")
+  sizes = sizes or buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  started = wallclock.perf_counter()
+  reruns = []
+  for _ in range(MAX_RERUNS + 1):
+    with wp.ScopedDevice(device):
+      batch = _Batch(wgm, poses, sizes)
+      overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
+    if not overflow & BUFFER_OVERFLOWS:
+      break
+    reruns.append((int(overflow), sizes))
+    sizes = sizes.grown(int(overflow), current_nnz=batch.d.njmax_nnz)
+    del batch
+  else:
+    raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) after {MAX_RERUNS} re-runs")
+  wall = wallclock.perf_counter() - started
+  host = batch.host_arrays()
+  results = [_result(wgm, host, w, wall / len(poses)) for w in range(len(poses))]
+  report = BatchReport(
+    nworld=len(poses),
+    device=device,
+    sizes=sizes,
+    reruns=tuple(reruns),
+    steps=batch.steps,
+    wall_time=wall,
+    saturated_steps=host["saturated"].copy(),
+    other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
+    peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
+  )
+  return BatchOutcome(results=results, report=report)
+
+
+def _params(protocol: ProtocolConfig, timestep: float) -> tuple[kernels.SqueezeParams, kernels.PickupParams]:
+  sq, pk = protocol.squeeze, protocol.pickup
+  s = kernels.SqueezeParams()
+  s.timestep = timestep
+  s.alpha = timestep / (sq.filter_time_constant + timestep)
+  s.closing_speed = sq.closing_speed
+  s.speed_gain = sq.speed_gain
+  s.contact_force = sq.contact_force
+  s.force_ramp_time = sq.force_ramp_time
+  s.integral_gain = sq.integral_gain
+  s.tolerance = sq.tolerance
+  s.settle_window = sq.settle_window
+  s.max_finger_force = sq.max_finger_force
+  p = kernels.PickupParams()
+  p.close_timeout = sq.close_timeout
+  p.squeeze_timeout = sq.squeeze_timeout
+  p.platform_speed = pk.platform_speed
+  p.platform_drop = pk.platform_drop
+  p.lowering_time = pk.lowering_time
+  p.hold_time = pk.hold_time
+  p.contact_loss_grace = pk.contact_loss_grace
+  p.reference_rule = int(pk.success_rule is PickupSuccessRule.REFERENCE_STEPS)
+  p.reference_steps = pk.reference_steps
+  p.finger_closed = kernels.FINGER_CLOSED
+  return s, p
+
+
+def _max_steps(protocol: ProtocolConfig, timestep: float) -> int:
+  sq, pk = protocol.squeeze, protocol.pickup
+  longest = sq.close_timeout + sq.squeeze_timeout + pk.lowering_time + pk.hold_time
+  return int(math.ceil(longest / timestep)) + EXTRA_STEPS
+
+
+def put_batch(model: mujoco.MjModel, seed: mujoco.MjData, nworld: int, sizes: BufferSizes):
+  """mujoco_warp Data of `nworld` copies of `seed` with the given buffer sizes (current device)."""
+  return mjw.put_data(
+    model, seed, nworld=nworld, nconmax=sizes.nconmax, nccdmax=sizes.nccdmax, njmax=sizes.njmax,
+    njmax_nnz=sizes.njmax_nnz,
+  )
+
+
+def fork(model: mujoco.MjModel, seed: mujoco.MjData, d, sources: np.ndarray, sizes: BufferSizes):
+  """State forking on the device: a new Data whose world i continues world `sources[i]` of `d`.
+
+  Copies the integration state (time, qpos, qvel, act, warm start, ctrl, eq_active, mocap), so a
+  grasp squeezed and lifted once seeds D direction worlds of a dynamic test.
+  """
+  sources = np.asarray(sources, dtype=np.int32)
+  out = put_batch(model, seed, len(sources), sizes)
+  rows = wp.array(sources, dtype=int)
+  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+    src, dst = getattr(d, name), getattr(out, name)
+    if dst.shape[1]:
+      wp.launch(kernels.gather_rows_float_kernel, dim=dst.shape, inputs=[src, rows], outputs=[dst])
+  if out.eq_active.shape[1]:
+    wp.launch(kernels.gather_rows_bool_kernel, dim=out.eq_active.shape, inputs=[d.eq_active, rows], outputs=[out.eq_active])
+  wp.launch(kernels.gather_float_kernel, dim=len(sources), inputs=[d.time, rows], outputs=[out.time])
+  if model.nmocap:
+    out.mocap_pos.assign(d.mocap_pos.numpy()[sources])
+    out.mocap_quat.assign(d.mocap_quat.numpy()[sources])
+  return out
+
+
+class _Batch:
+  """One attempt: device buffers, the step sequence and the chunked loop (current Warp device)."""
+
+  def __init__(self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes):
+    gm, model = wgm.grasp, wgm.model
+    ids = gm.hand
+    self.wgm, self.sizes = wgm, sizes
+    n = self.nworld = len(poses_mesh)
+    self.m = mjw.put_model(model)
+    self.m.opt.warn_overflow = 0  # overflows are read from d.overflow and handled, not printed
+    warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
+    self.d = put_batch(model, wgm.settled, n, sizes)
+    poses_world = poses_mesh.copy()
+    poses_world[:, :3] += gm.offset
+    self.poses_world = poses_world
+    qpos = np.tile(wgm.settled.qpos, (n, 1))
+    qvel = np.tile(wgm.settled.qvel, (n, 1))
+    qpos[:, ids.free_qpos : ids.free_qpos + 7] = poses_world
+    qvel[:, ids.free_dof : ids.free_dof + 6] = 0.0
+    qpos[:, ids.finger_qpos] = FRANKA.max_travel  # fully open
+    qvel[:, ids.finger_dofs] = 0.0
+    self.d.qpos.assign(qpos.astype(np.float32))
+    self.d.qvel.assign(qvel.astype(np.float32))
+
+    flex = gm.flex_id
+    self.vert_start = int(model.flex_vertadr[flex])
+    self.nvert = int(model.flex_vertnum[flex])
+    self.squeeze_params, self.pickup_params = _params(gm.protocol, float(model.opt.timestep))
+    self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
+    self.iterations = int(model.opt.iterations)
+    gains = control.HandGains()
+    self.gains = (
+      gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
+      gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,
+    )
+    bodies = hand_bodies(ids)
+    self.ids = ids
+    self.bodies = wp.array(bodies.astype(np.int32), dtype=int)
+    self.body_mass = wp.array(model.body_mass[bodies].astype(np.float32), dtype=float)
+    self.body_inertia = wp.array(model.body_inertia[bodies].astype(np.float32), dtype=wp.vec3)
+    self.hand_actuators = wp.array(ids.hand_actuators.astype(np.int32), dtype=int)
+    self.finger_geoms = wp.array(ids.finger_geoms.astype(np.int32), dtype=int)
+    self.finger_qpos = wp.vec2i(*map(int, ids.finger_qpos))
+    self.finger_dof = wp.vec2i(*map(int, ids.finger_dofs))
+    self.finger_actuator = wp.vec2i(*map(int, ids.finger_actuators))
+    self.pad_sites = wp.vec2i(*map(int, ids.pad_sites))
+
+    zero = np.zeros(n, dtype=np.float32)
+    vec = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.vec3)  # noqa: E731
+    self.target = dict(
+      pos=vec(poses_world[:, :3]), quat=wp.array(poses_world[:, 3:].astype(np.float32), dtype=wp.vec4),
+      linvel=vec(np.zeros((n, 3))), angvel=vec(np.zeros((n, 3))), linacc=vec(np.zeros((n, 3))),
+      angacc=vec(np.zeros((n, 3))),
+    )
+    self.target_force = wp.array(np.full(n, gm.target_force, dtype=np.float32), dtype=float)
+    nan = np.full(n, np.nan, dtype=np.float32)
+    ints = lambda: wp.zeros(n, dtype=int)  # noqa: E731
+    floats2 = lambda: wp.zeros((n, 2), dtype=float)  # noqa: E731
+    self.sq = dict(
+      phase=ints(), contact_time=wp.array(nan), contact_separation=wp.array(nan), filtered=floats2(),
+      integral=floats2(), within_since=wp.array(nan), converged_time=wp.array(nan),
+    )
+    self.contacts = dict(
+      force=floats2(), count=wp.zeros((n, 2), dtype=int), point_sum=wp.zeros((n, 2), dtype=wp.vec3),
+      on_platform=ints(),
+    )
+    self.div = dict(nonfinite=ints(), speed=wp.array(zero), spread=wp.array(zero))
+    self.ev = dict(
+      world_phase=ints(), status=ints(), diverged=ints(), pickup_start=wp.array(nan),
+      lost_since=wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float), steps_off=ints(),
+      lift_captured=ints(), end_time=wp.array(nan), lifted=ints(), held=ints(),
+      capture_force=ints(), capture_lift=ints(), capture_end=ints(),
+    )
+    self.saturated = ints()
+    self.snap = {key: self._snapshot() for key in ("force", "lift", "end")}
+    self.steps = 0
+
+  def _snapshot(self) -> dict:
+    n = self.nworld
+    return dict(
+      time=wp.array(np.full(n, np.nan, dtype=np.float32)), finger_q=wp.zeros((n, 2), dtype=float),
+      rotation=wp.zeros(n, dtype=wp.mat33), pads=wp.zeros((n, 2), dtype=wp.vec3),
+      count=wp.zeros((n, 2), dtype=int), point_sum=wp.zeros((n, 2), dtype=wp.vec3),
+      filtered=wp.zeros((n, 2), dtype=float), nodes=wp.zeros((n, self.nvert), dtype=wp.vec3),
+    )
+
+  # -- device steps ---------------------------------------------------------------------------
+  def _sense(self) -> None:
+    m, d, c = self.m, self.d, self.contacts
+    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
+    wp.launch(
+      kernels.finger_contacts_kernel,
+      dim=d.naconmax,
+      inputs=[
+        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
+        d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
+        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.wgm.grasp.flex_id,
+        self.wgm.grasp.platform_geom,
+      ],
+      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
+    )
+
+  def _control(self) -> None:
+    m, d, sq, c, t = self.m, self.d, self.sq, self.contacts, self.target
+    mjw.kinematics(m, d)  # the hand controller reads the bodies at the current qpos, as in C
+    wp.launch(
+      kernels.squeeze_kernel,
+      dim=self.nworld,
+      inputs=[
+        self.squeeze_params, d.time, d.qpos, d.qvel, self.finger_qpos, self.finger_dof, c["force"], c["count"],
+        self.target_force, self.finger_actuator, sq["phase"], sq["contact_time"], sq["contact_separation"],
+        sq["filtered"], sq["integral"], sq["within_since"], sq["converged_time"],
+      ],
+      outputs=[d.ctrl],
+    )
+    kp_lin, kd_lin, kp_ang, kd_ang = self.gains
+    wp.launch(
+      kernels.hand_control_kernel,
+      dim=self.nworld,
+      inputs=[
+        d.qpos, d.qvel, d.xipos, d.ximat, self.ids.free_qpos, self.ids.free_dof, self.bodies, self.body_mass,
+        self.body_inertia, kp_lin, kd_lin, kp_ang, kd_ang, t["pos"], t["quat"], t["linvel"], t["angvel"],
+        t["linacc"], t["angacc"], self.hand_actuators,
+      ],
+      outputs=[d.ctrl],
+    )
+    wp.launch(
+      kernels.platform_kernel,
+      dim=self.nworld,
+      inputs=[self.pickup_params, d.time, self.ev["world_phase"], self.ev["pickup_start"], self.wgm.grasp.platform_actuator],
+      outputs=[d.ctrl],
+    )
+
+  def _events(self, check: bool) -> None:
+    d, ev, dv, c = self.d, self.ev, self.div, self.contacts
+    limits = self.wgm.grasp.protocol.divergence
+    if check:
+      wp.launch(kernels.clear_divergence_kernel, dim=self.nworld, inputs=[dv["nonfinite"], dv["speed"], dv["spread"]])
+      width = max(d.qpos.shape[1], d.qvel.shape[1], d.flexvert_xpos.shape[1])
+      wp.launch(
+        kernels.divergence_kernel,
+        dim=(self.nworld, width),
+        inputs=[d.qpos, d.qvel, d.flexvert_xpos, self.target["pos"], 1],
+        outputs=[dv["nonfinite"], dv["speed"], dv["spread"]],
+      )
+    wp.launch(
+      kernels.pickup_events_kernel,
+      dim=self.nworld,
+      inputs=[
+        self.pickup_params, d.time, d.qpos, self.finger_qpos, c["count"], c["on_platform"], self.sq["phase"],
+        self.sq["contact_time"], int(check), dv["nonfinite"], dv["speed"], dv["spread"],
+        float(limits.max_node_speed), float(limits.max_node_distance),
+        ev["world_phase"], ev["status"], ev["diverged"], ev["pickup_start"], ev["lost_since"], ev["steps_off"],
+        ev["lift_captured"], ev["end_time"], ev["lifted"], ev["held"],
+        ev["capture_force"], ev["capture_lift"], ev["capture_end"],
+      ],
+    )
+    for key in ("force", "lift", "end"):
+      s, flag = self.snap[key], ev[f"capture_{key}"]
+      wp.launch(
+        kernels.capture_small_kernel,
+        dim=self.nworld,
+        inputs=[
+          flag, d.time, d.qpos, self.finger_qpos, d.xmat, self.ids.hand_body, d.site_xpos, self.pad_sites,
+          c["count"], c["point_sum"], self.sq["filtered"],
+        ],
+        outputs=[s["time"], s["finger_q"], s["rotation"], s["pads"], s["count"], s["point_sum"], s["filtered"]],
+      )
+      wp.launch(
+        kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert),
+        inputs=[flag, d.flexvert_xpos, self.vert_start], outputs=[s["nodes"]],
+      )
+    wp.launch(
+      kernels.count_saturation_kernel, dim=self.nworld,
+      inputs=[ev["world_phase"], d.solver_niter, self.iterations], outputs=[self.saturated],
+    )
+
+  def _step(self, check: bool) -> None:
+    self._control()
+    mjw.step(self.m, self.d)
+    self._sense()
+    self._events(check)
+
+  def _chunk(self, chunk_steps: int) -> None:
+    for k in range(chunk_steps):
+      self._step(check=(k + 1) % CHECK_EVERY == 0)
+
+  # -- host loop ------------------------------------------------------------------------------
+  def run(self, *, chunk_steps: int, capture_graph: bool) -> int:
+    """Runs until every world finished; returns the OR of all worlds' overflow bits."""
+    mjw.forward(self.m, self.d)
+    self._sense()
+    touching = self.contacts["count"].numpy().sum(axis=1) > 0
+    status = np.where(touching, kernels.STATUS_INITIAL_COLLISION, kernels.STATUS_OK).astype(np.int32)
+    self.ev["status"].assign(status)
+    self.ev["world_phase"].assign(np.where(touching, kernels.WORLD_DONE, kernels.WORLD_SQUEEZE).astype(np.int32))
+    self.ev["end_time"].assign(np.where(touching, 0.0, np.nan).astype(np.float32))
+    graph = None
+    while True:
+      if graph is not None:
+        wp.capture_launch(graph)
+      elif capture_graph and self.steps > 0:  # the first chunk ran uncaptured and loaded every kernel
+        with wp.ScopedCapture() as capture:
+          self._chunk(chunk_steps)
+        graph = capture.graph
+        wp.capture_launch(graph)
+      else:
+        self._chunk(chunk_steps)
+      self.steps += chunk_steps
+      overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+      if overflow & BUFFER_OVERFLOWS:
+        return overflow
+      if np.all(self.ev["world_phase"].numpy() == kernels.WORLD_DONE):
+        return overflow
+      if self.steps >= self.max_steps:
+        raise SimulationError(f"worlds still running after {self.steps} steps, past every protocol time bound")
+
+  def host_arrays(self) -> dict:
+    out = {f"ev_{k}": v.numpy() for k, v in self.ev.items()}
+    out.update({f"sq_{k}": v.numpy() for k, v in self.sq.items()})
+    out.update({f"div_{k}": v.numpy() for k, v in self.div.items()})
+    for key, snap in self.snap.items():
+      out.update({f"{key}_{k}": v.numpy().astype(np.float64) for k, v in snap.items()})
+    out["saturated"] = self.saturated.numpy()
+    out["overflow"] = self.d.overflow.numpy()
+    return out
+
+
+_REASONS = {
+  kernels.STATUS_NO_CONTACT: (GraspStatus.NO_CONTACT, "a finger closed without touching the object"),
+  kernels.STATUS_INITIAL_COLLISION: (GraspStatus.INITIAL_COLLISION, "hand intersects the object at the grasp pose"),
+  kernels.STATUS_DROPPED_CONTACT_LOST: (GraspStatus.DROPPED, "a finger lost all contact during pickup"),
+  kernels.STATUS_DROPPED_ON_PLATFORM: (GraspStatus.DROPPED, "the object is still on the platform"),
+}
+
+
+def _object_on_pads(rotation: np.ndarray, pads: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+  """As mujoco_c._object_on_pads: object COM relative to the pads' midpoint, pad plane [m], (2,)."""
+  return (rotation.T @ (nodes.mean(axis=0) - pads.mean(axis=0)))[1:]
+
+
+def _result(wgm: WarpGraspModel, host: dict, w: int, wall_share: float) -> PickupResult:
+  gm = wgm.grasp
+  cfg = gm.protocol
+  code = int(host["ev_status"][w])
+  result = PickupResult(status=GraspStatus.OK)
+  reached_force = np.isfinite(host["force_time"][w])
+  if reached_force:
+    _fill_force(gm, host, w, result)
+  if code == kernels.STATUS_SIM_FAILED:
+    result = PickupResult(
+      status=GraspStatus.SIM_FAILED, failure_reason=_divergence_reason(host, w), features=result.features
+    )
+  elif code == kernels.STATUS_SQUEEZE_TIMEOUT:
+    result.status = GraspStatus.SQUEEZE_TIMEOUT
+    result.failure_reason = f"force did not converge within {cfg.squeeze.squeeze_timeout:g} s"
+  elif code in _REASONS:
+    result.status, result.failure_reason = _REASONS[code]
+    if code == kernels.STATUS_DROPPED_CONTACT_LOST:
+      result.pickup_success = 0.0
+  if code in (kernels.STATUS_OK, kernels.STATUS_DROPPED_ON_PLATFORM):
+    _fill_end(gm, host, w, result)
+  end = host["ev_end_time"][w]
+  result.sim_time = float(end) if np.isfinite(end) else 0.0
+  result.wall_time = wall_share
+  result.solver_warnings = int(host["saturated"][w])
+  return result
+
+
+def _divergence_reason(host: dict, w: int) -> str:
+  code = int(host["ev_diverged"][w])
+  if code == kernels.DIVERGED_NONFINITE:
+    return "non-finite state (NaN or inf)"
+  if code == kernels.DIVERGED_SPEED:
+    return f"runaway: a degree of freedom moves at {host['div_speed'][w]:.3g} m/s"
+  return f"runaway: object nodes {host['div_spread'][w]:.3g} m from the hand"
+
+
+def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResult) -> None:
+  rotation = host["force_rotation"][w]
+  pads = host["force_pads"][w]
+  at_force = host["force_nodes"][w]
+  counts = host["force_count"][w].astype(int)
+  centres = host["force_point_sum"][w] / np.maximum(counts, 1)[:, None]
+  distal = pads + (FRANKA.distal_edge_z - FRANKA.pad_centre_z) * rotation[:, 2][None]
+  separation = float(host["force_finger_q"][w].sum())
+  features = grasp_features(
+    # the device keeps each finger's contact count and point sum: count copies of the mean give
+    # grasp_features the same centre and count as the individual points
+    contact_points=[np.repeat(centres[f][None], counts[f], axis=0) for f in range(2)],
+    object_com=at_force.mean(axis=0),
+    hand_rotation=rotation,
+    distal_edge_centres=distal,
+    contact_separation=float(host["sq_contact_separation"][w]),
+    separation=separation,
+  )
+  result.squeeze_time = float(host["force_time"][w])
+  result.features = features.as_row()
+  result.per_finger = {
+    "pure_distances": features.pure_dist,
+    "perp_distances": features.perp_dist,
+    "edge_distances": features.edge_dist,
+    "num_gripper_contacts": features.num_contacts,
+  }
+  result.gripper_distance_at_force = separation
+  result.gripper_force_at_force = float(host["force_filtered"][w].sum())
+  pre = stress_summary(gm.material, gm.reference, gm.pre_contact_positions)
+  force = stress_summary(gm.material, gm.reference, at_force)
+  result.arrays.update(
+    pre_contact_positions=gm.pre_contact_positions - gm.offset,
+    positions_at_force=at_force - gm.offset,
+    pre_contact_stresses=pre.von_mises,
+    stresses_at_force=force.von_mises,
+    pre_contact_se=np.asarray(pre.strain_energy),
+    se_at_force=np.asarray(force.strain_energy),
+  )
+
+
+def _fill_end(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResult) -> None:
+  result.pickup_success = float(host["ev_held"][w])
+  under_gravity = host["end_nodes"][w]
+  if host["ev_lift_captured"][w]:
+    relative0 = _object_on_pads(host["lift_rotation"][w], host["lift_pads"][w], host["lift_nodes"][w])
+    relative = _object_on_pads(host["end_rotation"][w], host["end_pads"][w], under_gravity)
+    result.pickup_slip = float(np.linalg.norm(relative - relative0))
+  gravity = stress_summary(gm.material, gm.reference, under_gravity)
+  result.arrays.update(
+    positions_under_gravity=under_gravity - gm.offset,
+    stresses_under_gravity=gravity.von_mises,
+    se_under_gravity=np.asarray(gravity.strain_energy),
+    gripper_positions_under_gravity=host["end_finger_q"][w].copy(),
+  )
+  if result.pickup_success:
+    result.stress_max = float(gravity.stress_max)
+    result.strain_energy = float(gravity.strain_energy)
+    result.deformation_max = float(max_deformation(gm.pre_contact_positions, under_gravity))

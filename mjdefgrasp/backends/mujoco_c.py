@@ -430,6 +430,10 @@ def _lift(run: GraspRun, result: PickupResult, *, full_hold: bool, fork: bool, d
     ):
       break
   if not full_hold:
+    if fork and taken is None and result.status is GraspStatus.OK:
+      result.status = GraspStatus.DROPPED
+      result.failure_reason = "the object still touched the platform when the dynamic tests were to start"
+      result.pickup_success = 0.0
     return taken
 
   lifted = not run.object_on_platform()

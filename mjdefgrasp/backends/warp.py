@@ -237,11 +237,17 @@ def simulate_pickup_batch(
   sizes: BufferSizes | None = None,
   chunk_steps: int = 200,
   capture_graph: bool | None = None,
+  iterations: int | None = None,
+  tolerance: float | None = None,
 ) -> BatchOutcome:
   """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
 
   chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run each
-  chunk as one CUDA graph (default: on CUDA).
+  chunk as one CUDA graph (default: on CUDA); iterations: cap of the constraint solver and of the
+  discrete integrator's M+K solve on the Warp model (None: the scene's). Without CUDA graph
+  conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
+  or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
+  solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
   """
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
@@ -256,14 +262,19 @@ def simulate_pickup_batch(
   started = wallclock.perf_counter()
   reruns = []
   for _ in range(MAX_RERUNS + 1):
-    with wp.ScopedDevice(device):
-      batch = _Batch(wgm, poses, sizes)
-      overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
-    if not overflow & BUFFER_OVERFLOWS:
-      break
+    overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
+    if not overflow:
+      with wp.ScopedDevice(device):
+        batch = _Batch(wgm, poses, sizes, iterations=iterations, tolerance=tolerance)
+        overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
+      if not overflow & BUFFER_OVERFLOWS:
+        break
+      nnz = batch.d.njmax_nnz
+      del batch
+    else:
+      nnz = sizes.njmax_nnz or 0
     reruns.append((int(overflow), sizes))
-    sizes = sizes.grown(int(overflow), current_nnz=batch.d.njmax_nnz)
-    del batch
+    sizes = sizes.grown(int(overflow), current_nnz=nnz)
   else:
     raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) after {MAX_RERUNS} re-runs")
   wall = wallclock.perf_counter() - started
@@ -281,6 +292,15 @@ def simulate_pickup_batch(
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
   return BatchOutcome(results=results, report=report)
+
+
+def _seed_overflow(seed: mujoco.MjData, sizes: BufferSizes) -> int:
+  overflow = 0
+  if seed.ncon > sizes.nconmax:
+    overflow |= OverflowType.NARROWPHASE
+  if seed.nefc > sizes.njmax:
+    overflow |= OverflowType.NEFC
+  return int(overflow)
 
 
 def _params(protocol: ProtocolConfig, timestep: float) -> tuple[kernels.SqueezeParams, kernels.PickupParams]:
@@ -349,13 +369,21 @@ def fork(model: mujoco.MjModel, seed: mujoco.MjData, d, sources: np.ndarray, siz
 class _Batch:
   """One attempt: device buffers, the step sequence and the chunked loop (current Warp device)."""
 
-  def __init__(self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes):
+  def __init__(self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None, tolerance: float | None = None):
     gm, model = wgm.grasp, wgm.model
     ids = gm.hand
     self.wgm, self.sizes = wgm, sizes
     n = self.nworld = len(poses_mesh)
     self.m = mjw.put_model(model)
     self.m.opt.warn_overflow = 0  # overflows are read from d.overflow and handled, not printed
+    if iterations is not None:
+      if iterations < 1:
+        raise InputError(f"solver iterations must be >= 1, got {iterations}")
+      self.m.opt.iterations = int(iterations)
+    if tolerance is not None:
+      if not tolerance > 0:
+        raise InputError(f"solver tolerance must be > 0, got {tolerance}")
+      self.m.opt.tolerance.fill_(float(tolerance))
     warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
     self.d = put_batch(model, wgm.settled, n, sizes)
     poses_world = poses_mesh.copy()
@@ -375,7 +403,7 @@ class _Batch:
     self.nvert = int(model.flex_vertnum[flex])
     self.squeeze_params, self.pickup_params = _params(gm.protocol, float(model.opt.timestep))
     self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
-    self.iterations = int(model.opt.iterations)
+    self.iterations = int(self.m.opt.iterations)
     gains = control.HandGains()
     self.gains = (
       gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,

@@ -1,0 +1,86 @@
+"""``mjdefgrasp study`` (resumable multi-object studies) and ``mjdefgrasp import-defgraspsim``."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+from mjdefgrasp.errors import InputError
+
+DEFAULT_IMPORT_OUT = "defgraspsim-results.parquet"
+
+
+def add_study_arguments(parser: argparse.ArgumentParser) -> None:
+  parser.add_argument("config", nargs="?", default=None, help="study file (.toml); or use --preset")
+  parser.add_argument("--preset", default=None, help="a named study instead of a file (paper)")
+  parser.add_argument("--out", default=None, help="study root directory (overrides the file's 'out')")
+  parser.add_argument(
+    "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+    help="override a study setting, TOML value (e.g. grasps=5, protocol.pickup.hold_time=0.2); repeatable",
+  )
+  parser.add_argument("--dry-run", action="store_true", help="print the units, their state and the estimated cost; run nothing")
+  parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run units as Ray tasks: auto, HOST:PORT, or local")
+  parser.add_argument("--jobs", type=int, default=None, help="CPU cores to use locally (default: all)")
+  parser.add_argument("--quiet", action="store_true", help="no per-grasp progress bars")
+
+
+def run_study(args) -> int:
+  import dataclasses
+
+  from mjdefgrasp.dataset import study
+
+  config = study.load_config(args.config, preset=args.preset, overrides=args.overrides)
+  if args.out is not None:
+    config = dataclasses.replace(config, out=pathlib.Path(args.out).resolve())
+  if args.jobs is not None:
+    if args.jobs < 1:
+      raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+    config = dataclasses.replace(config, jobs=args.jobs)
+  report = study.run(config, ray_address=args.ray, dry_run=args.dry_run, progress=not args.quiet)
+  if not args.dry_run:
+    print(f"{len(report.units)} units: {len(report.skipped)} already finished, {len(report.ran)} run now")
+    print(f"wrote {report.root / study.RESULTS_FILE}, {study.TABLE_DIR}/ (Parquet by object and E), {study.EXPORT_DIR}/ (DefGraspSim HDF5)")
+  return 0
+
+
+def add_import_arguments(parser: argparse.ArgumentParser) -> None:
+  parser.add_argument("directory", help="DefGraspSim results folder (searched recursively for *_results.h5)")
+  parser.add_argument("--out", default=DEFAULT_IMPORT_OUT, help=f"Parquet table to write (default ./{DEFAULT_IMPORT_OUT})")
+  parser.add_argument("--friction", type=float, default=float("nan"), help="friction of the reference runs (not in their files)")
+
+
+def run_import(args) -> int:
+  from mjdefgrasp.dataset import defgraspsim, study
+
+  table = defgraspsim.import_results(args.directory, friction=args.friction)
+  out = pathlib.Path(args.out)
+  try:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    study._atomic(out, lambda p: table.to_parquet(p, index=False))
+  except OSError as exc:
+    raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+  units = table.groupby(["object", "young"]).ngroups
+  print(f"imported {len(table)} grasps of {units} (object, E) pairs into {out}")
+  return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+  """Stand-alone entry (``python -m mjdefgrasp.cli.study_commands study ...``) until cli.main has them."""
+  parser = argparse.ArgumentParser(prog="mjdefgrasp", description=__doc__)
+  sub = parser.add_subparsers(dest="command", required=True)
+  add_study_arguments(sub.add_parser("study", help="run a study of objects x moduli x tests"))
+  add_import_arguments(sub.add_parser("import-defgraspsim", help="convert DefGraspSim result files into our table"))
+  args = parser.parse_args(argv)
+  try:
+    return run_study(args) if args.command == "study" else run_import(args)
+  except InputError as exc:
+    print(f"mjdefgrasp: error: {exc}", file=sys.stderr)
+    return InputError.exit_code
+  except KeyboardInterrupt:
+    print("mjdefgrasp: interrupted", file=sys.stderr)
+    return 130
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,847 @@
+"""Studies: many objects × moduli × tests, resumable, local or on a Ray cluster.
+
+A study's work unit is one (object, E). Its root directory holds:
+
+  study.json                      configuration, its hash, versions (written before any unit)
+  units/<unit>/                   the unit's ``evaluate`` directory (per-grasp resume, scratch)
+  table/object=<o>/young=<E>/part-0.parquet
+                                  the unit's rows: one partitioned (hive) Parquet dataset
+  defgraspsim/<o>/<E>/<o>_<ρ>_<E>_<ν>_<mode>_tag_results.h5
+                                  per-grasp arrays in the DefGraspSim layout, one per test
+  manifest/<unit>.json            the unit's manifest entry: written last, it marks it finished
+  results.parquet                 every finished unit in one file (rewritten after each run)
+
+Every file is written to a temporary name and renamed, so a killed study leaves either the old
+file or the new one. A unit counts as finished only once its manifest entry exists and matches
+the study's configuration; a re-run redoes every other unit under the same file names, so each
+unit is in the dataset exactly once. Partition files without a manifest entry (a kill between
+the two renames) are overwritten by the re-run and ignored by ``read_table``.
+
+The partition values are typed by ``PARTITIONING`` (``object`` string, ``young`` float64); plain
+``pandas.read_parquet(root / "table")`` reads them as categories.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import hashlib
+import inspect
+import json
+import math
+import os
+import pathlib
+import shutil
+import sys
+import tempfile
+import time
+import tomllib
+import typing
+import urllib.parse
+
+import numpy as np
+import pandas as pd
+
+from mjdefgrasp.dataset import defgraspsim
+from mjdefgrasp.errors import InputError
+from mjdefgrasp.material import Material
+from mjdefgrasp.protocol.config import ProtocolConfig
+
+TABLE_DIR = "table"
+UNITS_DIR = "units"
+MANIFEST_DIR = "manifest"
+EXPORT_DIR = "defgraspsim"
+STUDY_FILE = "study.json"
+RESULTS_FILE = "results.parquet"
+PART_FILE = "part-0.parquet"
+
+# Cost model when the study has no measured grasp yet. Measured on this project's 2-core dev
+# machine (MuJoCo C, one core per grasp, pickup only): prism 8.7 s wall for 1.235 s simulated,
+# 1460 elements; spheroid 14.7 s / 1.172 s, 2739 elements -> 4.8e-3 and 4.6e-3.
+DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT = 4.7e-3  # [s wall / (s simulated · element)]
+# Simulated time from grasp start to force convergence (close + squeeze), same measurements: 0.4-0.53 s.
+SQUEEZE_SIM_SECONDS = 0.5  # [s]
+
+BYTES_PER_VALUE = 8  # float64
+DISK_SAFETY_FACTOR = 1.5  # on the estimated study size (compression is ignored, so this is generous)
+DISK_MARGIN_BYTES = 64 * 2**20  # headroom for tables, manifests and temporary files [B]
+
+
+class Backend(enum.Enum):
+  MUJOCO = "mujoco"  # MuJoCo C on CPU cores
+  WARP = "warp"  # MuJoCo Warp on a GPU: one unit at a time locally, one GPU per Ray task
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ObjectSpec:
+  """source: primitive name or mesh path; scale: mesh file units to metres."""
+
+  source: str
+  scale: float = 1.0
+
+  @property
+  def name(self) -> str:
+    from mjdefgrasp.mesh import primitives
+
+    return self.source if primitives.is_primitive(self.source) else pathlib.Path(self.source).stem
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StudyConfig:
+  """A study.
+
+  Attributes:
+    objects: the objects (primitive names or mesh paths).
+    moduli: Young's moduli [Pa]; each unit replaces ``material.young``.
+    material: everything of the material but E (model, Poisson ratio, density [kg/m³], friction, damping [s]).
+    grasps: antipodal samples per object (seeded by ``seed``), or a grasp file used for every object.
+    tests: test names (pickup, reorient, linear, angular).
+    seed: grasp-sampler seed.
+    backend: simulation engine.
+    protocol: the grasp protocol, with any overrides applied.
+    out: study root directory.
+    jobs: CPU cores to use locally (None: all).
+  """
+
+  objects: tuple[ObjectSpec, ...]
+  moduli: tuple[float, ...]
+  material: Material = Material()
+  grasps: int | str = 50
+  tests: tuple[str, ...] = ("pickup",)
+  seed: int = 0
+  backend: Backend = Backend.MUJOCO
+  protocol: ProtocolConfig = ProtocolConfig()
+  out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
+  jobs: int | None = None
+
+  def __post_init__(self):
+    if not self.objects:
+      raise InputError("the study names no object")
+    if not self.moduli:
+      raise InputError("the study names no Young's modulus")
+    names = [o.name for o in self.objects]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+      raise InputError(f"two objects share the name {duplicates[0]!r}; results are keyed by name")
+    if len(set(self.moduli)) != len(self.moduli):
+      raise InputError("a Young's modulus is listed twice")
+    for e in self.moduli:
+      dataclasses.replace(self.material, young=e)  # validates E
+    unknown = [t for t in self.tests if t not in defgraspsim.MODES]
+    if unknown or not self.tests:
+      raise InputError(f"unknown test {unknown[0] if unknown else ''!r}; available: {', '.join(defgraspsim.MODES)}")
+    if isinstance(self.grasps, int) and self.grasps < 1:
+      raise InputError(f"grasps must be at least 1, got {self.grasps}")
+    if self.jobs is not None and self.jobs < 1:
+      raise InputError(f"jobs must be at least 1, got {self.jobs}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Unit:
+  """One work unit: an object at one Young's modulus [Pa]."""
+
+  object: ObjectSpec
+  young: float
+
+  @property
+  def name(self) -> str:
+    return f"{self.object.name}_E{defgraspsim.number_text(self.young)}"
+
+
+def units(config: StudyConfig) -> list[Unit]:
+  """The study's units, object-major in configuration order."""
+  return [Unit(object=o, young=float(e)) for o in config.objects for e in config.moduli]
+
+
+# -- configuration --------------------------------------------------------------------------
+
+_TOP_KEYS = frozenset({"objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "out", "jobs"})
+
+
+def load_config(path: str | pathlib.Path | None = None, *, preset: str | None = None, overrides: typing.Sequence[str] = ()) -> StudyConfig:
+  """Reads a study TOML (or a named preset) and applies ``key=value`` overrides.
+
+  Relative object, grasp-file and ``out`` paths are relative to the TOML file's folder (the
+  working directory for presets). Overrides use dotted keys and TOML values:
+  ``protocol.pickup.hold_time=0.2``, ``grasps=5``, ``moduli=[2e5]``.
+  """
+  if (path is None) == (preset is None):
+    raise InputError("give either a study file or --preset")
+  if preset is not None:
+    from mjdefgrasp import presets
+
+    path = presets.preset_path(preset)
+    base = pathlib.Path.cwd().resolve()
+  else:
+    path = pathlib.Path(path)
+    base = path.resolve().parent
+  try:
+    data = tomllib.loads(path.read_text())
+  except FileNotFoundError:
+    raise InputError(f"{path}: no such study file") from None
+  except tomllib.TOMLDecodeError as exc:
+    raise InputError(f"{path}: not valid TOML ({exc})") from None
+  for item in overrides:
+    _set(data, item)
+  return config_from_dict(data, base=base, source=str(path))
+
+
+def _set(data: dict, item: str) -> None:
+  key, sep, text = item.partition("=")
+  if not sep or not key.strip():
+    raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+  try:
+    value = tomllib.loads(f"v = {text}")["v"]
+  except tomllib.TOMLDecodeError:
+    value = text  # a bare word, e.g. backend=warp
+  node = data
+  parts = key.strip().split(".")
+  for part in parts[:-1]:
+    node = node.setdefault(part, {})
+    if not isinstance(node, dict):
+      raise InputError(f"--set {key}: {part!r} is not a table")
+  node[parts[-1]] = value
+
+
+def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), source: str = "study") -> StudyConfig:
+  unknown = sorted(set(data) - _TOP_KEYS)
+  if unknown:
+    raise InputError(f"{source}: unknown key {unknown[0]!r}; known: {', '.join(sorted(_TOP_KEYS))}")
+
+  def resolve(text: str) -> str:
+    from mjdefgrasp.mesh import primitives
+
+    if primitives.is_primitive(text) or pathlib.Path(text).is_absolute():
+      return text
+    return str(base / text)
+
+  objects = []
+  for item in _as_list(data.get("objects"), "objects"):
+    if isinstance(item, str):
+      objects.append(ObjectSpec(source=resolve(item)))
+    elif isinstance(item, dict) and "source" in item and set(item) <= {"source", "scale"}:
+      objects.append(ObjectSpec(source=resolve(str(item["source"])), scale=float(item.get("scale", 1.0))))
+    else:
+      raise InputError(f"{source}: each object is a name/path or a table {{source = ..., scale = ...}}, got {item!r}")
+  try:
+    moduli = tuple(float(e) for e in _as_list(data.get("moduli"), "moduli"))
+  except (TypeError, ValueError):
+    raise InputError(f"{source}: moduli must be numbers in Pa") from None
+  material_table = dict(data.get("material", {}))
+  if "young" in material_table:
+    raise InputError(f"{source}: give Young's moduli as the top-level list 'moduli', not material.young")
+  try:
+    material = Material(**material_table)
+  except TypeError:
+    fields = ", ".join(f.name for f in dataclasses.fields(Material) if f.name != "young")
+    raise InputError(f"{source}: unknown material key; known: {fields}") from None
+  grasps = data.get("grasps", 50)
+  if isinstance(grasps, str):
+    grasps = resolve(grasps)
+  elif not isinstance(grasps, int) or isinstance(grasps, bool):
+    raise InputError(f"{source}: grasps must be a count or a grasp file, got {grasps!r}")
+  tests = data.get("tests", ["pickup"])
+  tests = tuple(t.strip().lower() for t in (tests.split(",") if isinstance(tests, str) else tests))
+  try:
+    backend = Backend(str(data.get("backend", "mujoco")).lower())
+  except ValueError:
+    raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
+  protocol = protocol_from_dict(dict(data.get("protocol", {})), source=source)
+  out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
+  jobs = data.get("jobs")
+  return StudyConfig(
+    objects=tuple(objects),
+    moduli=moduli,
+    material=material,
+    grasps=grasps,
+    tests=tests,
+    seed=int(data.get("seed", 0)),
+    backend=backend,
+    protocol=protocol,
+    out=out if out.is_absolute() else base / out,
+    jobs=None if jobs in (None, 0) else int(jobs),
+  )
+
+
+def _as_list(value, name: str) -> list:
+  if value is None:
+    raise InputError(f"the study needs '{name}'")
+  return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def protocol_from_dict(table: dict, *, source: str = "study") -> ProtocolConfig:
+  """``preset = "paper" | "reference"`` plus nested overrides such as ``pickup.hold_time``."""
+  preset = str(table.pop("preset", "paper"))
+  if preset == "paper":
+    protocol = ProtocolConfig()
+  elif preset == "reference":
+    protocol = ProtocolConfig.reference()
+  else:
+    raise InputError(f"{source}: protocol.preset must be 'paper' or 'reference', got {preset!r}")
+  return _replace(protocol, table, where="protocol.", source=source)
+
+
+def _replace(obj, overrides: dict, *, where: str, source: str):
+  hints = typing.get_type_hints(type(obj))
+  names = [f.name for f in dataclasses.fields(obj)]
+  changes = {}
+  for key, value in overrides.items():
+    if key not in names:
+      raise InputError(f"{source}: unknown setting {where}{key}; known: {', '.join(names)}")
+    current = getattr(obj, key)
+    if dataclasses.is_dataclass(current):
+      if not isinstance(value, dict):
+        raise InputError(f"{source}: {where}{key} is a table of settings, got {value!r}")
+      changes[key] = _replace(current, value, where=f"{where}{key}.", source=source)
+    else:
+      changes[key] = _coerce(value, hints.get(key), name=f"{where}{key}", source=source)
+  return dataclasses.replace(obj, **changes)
+
+
+def _coerce(value, hint, *, name: str, source: str):
+  bad = InputError(f"{source}: {name} cannot be {value!r}")
+  if isinstance(hint, type) and issubclass(hint, enum.Enum):
+    try:
+      return hint(value)
+    except ValueError:
+      raise InputError(f"{source}: {name} must be one of {', '.join(str(m.value) for m in hint)}") from None
+  if hint is bool:
+    if not isinstance(value, bool):
+      raise bad
+    return value
+  if hint is int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+      raise bad
+    return int(value)
+  if hint is float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+      raise bad
+    return float(value)
+  return value
+
+
+def config_hash(config: StudyConfig) -> str:
+  """Hash of what makes a unit's results: everything but the object/moduli lists, out and jobs
+  (so a study can be extended by more objects or moduli, and rerun on other hardware)."""
+  grasps = config.grasps
+  if isinstance(grasps, str):
+    grasps = {"file": hashlib.sha256(pathlib.Path(grasps).read_bytes()).hexdigest()}
+  plain = {
+    "material": {k: v for k, v in dataclasses.asdict(config.material).items() if k != "young"},
+    "grasps": grasps,
+    "tests": list(config.tests),
+    "seed": config.seed,
+    "backend": config.backend.value,
+    "protocol": dataclasses.asdict(config.protocol),
+  }
+  return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
+
+
+def _unit_hash(study_hash: str, unit: Unit) -> str:
+  # A mesh file is identified by its content, so moving the study or its files keeps it finished.
+  source = pathlib.Path(unit.object.source)
+  identity = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else unit.object.source
+  text = json.dumps([study_hash, identity, unit.object.scale, unit.young])
+  return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _plain(value):
+  if isinstance(value, enum.Enum):
+    return value.value
+  if isinstance(value, np.generic):
+    return value.item()
+  if isinstance(value, pathlib.Path):
+    return str(value)
+  raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+# -- layout ---------------------------------------------------------------------------------
+
+
+PARTITION_COLUMNS = ("object", "young")
+
+
+def partitioning():
+  """The hive partitioning of ``table/`` with its column types (pyarrow.dataset)."""
+  import pyarrow as pa
+  import pyarrow.dataset as ds
+
+  return ds.partitioning(pa.schema([("object", pa.string()), ("young", pa.float64())]), flavor="hive")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyLayout:
+  root: pathlib.Path
+
+  def partition_file(self, unit: Unit) -> pathlib.Path:
+    name = urllib.parse.quote(unit.object.name, safe="")
+    return self.root / TABLE_DIR / f"object={name}" / f"young={unit.young!r}" / PART_FILE
+
+  def manifest_file(self, unit: Unit) -> pathlib.Path:
+    return self.root / MANIFEST_DIR / f"{unit.name}.json"
+
+  def work_dir(self, unit: Unit) -> pathlib.Path:
+    return self.root / UNITS_DIR / unit.name
+
+  def entries(self) -> dict[str, dict]:
+    folder = self.root / MANIFEST_DIR
+    if not folder.is_dir():
+      return {}
+    entries = {}
+    for path in sorted(folder.glob("*.json")):
+      try:
+        entries[path.stem] = json.loads(path.read_text())
+      except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: damaged manifest entry ({exc.msg}); delete it to redo that unit") from None
+    return entries
+
+  def finished(self, study_units: list[Unit], study_hash: str) -> set[str]:
+    entries = self.entries()
+    done = set()
+    for unit in study_units:
+      entry = entries.get(unit.name)
+      if entry is None or entry.get("unit_hash") != _unit_hash(study_hash, unit):
+        continue
+      if all((self.root / f).is_file() for f in entry.get("files", ())):
+        done.add(unit.name)
+    return done
+
+
+def read_table(root: str | pathlib.Path) -> pd.DataFrame:
+  """The study's table: every unit with a manifest entry, in (object, E, grasp) order."""
+  layout = StudyLayout(pathlib.Path(root))
+  frames = []
+  for entry in layout.entries().values():
+    if not entry.get("rows"):
+      continue
+    part = pd.read_parquet(layout.root / entry["table"])
+    part.insert(0, "object", entry["object"])
+    part.insert(2, "young", float(entry["young"]))
+    frames.append(part)
+  if not frames:
+    return defgraspsim.normalize_table(pd.DataFrame())
+  return defgraspsim.normalize_table(pd.concat(frames, ignore_index=True))
+
+
+# -- checks before any simulation -----------------------------------------------------------
+
+
+def _object_sizes(config: StudyConfig) -> dict[str, tuple[int, int]]:
+  from mjdefgrasp.mesh.source import load_object
+
+  sizes = {}
+  for spec in config.objects:
+    obj = load_object(spec.source, scale=spec.scale)
+    sizes[spec.name] = (obj.tet.num_nodes, obj.tet.num_elements)
+  return sizes
+
+
+def grasps_per_unit(config: StudyConfig) -> int:
+  if isinstance(config.grasps, int):
+    return config.grasps
+  from mjdefgrasp.grasps.io import load_grasps
+
+  return len(load_grasps(config.grasps))
+
+
+def estimate_bytes(config: StudyConfig, pending: list[Unit], sizes: dict[str, tuple[int, int]]) -> int:
+  """Disk the pending units will need [B]: per grasp, the reference arrays in the unit's
+  partial/ and arrays/ files and in each test's DefGraspSim file, uncompressed."""
+  count = grasps_per_unit(config)
+  total = 0
+  for unit in pending:
+    n, t = sizes[unit.object.name]
+    common = BYTES_PER_VALUE * (3 * 3 * n + 3 * t + 8 * defgraspsim.NUM_DIRECTIONS)
+    reorient = BYTES_PER_VALUE * defgraspsim.NUM_DIRECTIONS * defgraspsim.REORIENT_STATES * (3 * n + t)
+    per_grasp = common * (2 + len(config.tests)) + (3 * reorient if "reorient" in config.tests else 0)
+    total += count * per_grasp
+  return int(total * DISK_SAFETY_FACTOR) + DISK_MARGIN_BYTES
+
+
+def check_output(root: pathlib.Path, needed_bytes: int) -> None:
+  """Raises InputError unless `root` can be created, written and has `needed_bytes` free."""
+  try:
+    root.mkdir(parents=True, exist_ok=True)
+    probe = root / f".write-test-{os.getpid()}"
+    probe.write_bytes(b"ok")
+    probe.unlink()
+  except OSError as exc:
+    raise InputError(f"{root}: output directory is not writable ({exc.strerror or exc})") from None
+  free = shutil.disk_usage(root).free
+  if free < needed_bytes:
+    raise InputError(
+      f"{root}: the study needs about {needed_bytes / 1e9:.2f} GB and only {free / 1e9:.2f} GB are free; free space or choose another out"
+    )
+
+
+def _check_runnable(config: StudyConfig) -> None:
+  from mjdefgrasp import api
+
+  api.parse_tests(config.tests)  # tests this build of evaluate knows (InputError otherwise)
+  if config.backend is not Backend.MUJOCO and "backend" not in inspect.signature(api.evaluate).parameters:
+    raise InputError(f"the {config.backend.value} backend is not available in this build of mjdefgrasp.evaluate")
+
+
+def _write_study_file(layout: StudyLayout, config: StudyConfig, study_hash: str) -> None:
+  from mjdefgrasp.api import _versions
+
+  path = layout.root / STUDY_FILE
+  if path.exists():
+    try:
+      previous = json.loads(path.read_text()).get("hash")
+    except json.JSONDecodeError:
+      previous = None
+    if previous is not None and previous != study_hash:
+      raise InputError(f"{layout.root} holds a study of a different configuration; choose another out or delete it")
+  info = {"hash": study_hash, "config": dataclasses.asdict(config), "versions": _versions(), "command": sys.argv}
+  _atomic(path, lambda p: p.write_text(json.dumps(info, indent=2, default=_plain)))
+
+
+# -- execution ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class UnitTask:
+  """Everything a worker needs to run one unit (picklable; no open files)."""
+
+  unit: Unit
+  material: Material
+  grasps: int | str
+  tests: tuple[str, ...]
+  seed: int
+  backend: Backend
+  protocol: ProtocolConfig
+  work_dir: str
+  jobs: int
+  progress: bool
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class UnitOutput:
+  """A finished unit as the driver publishes it. table: its rows; arrays: reference-named, rows
+  in grasp-id order; nodes, elements: mesh size; wall_time: the task's duration [s]."""
+
+  unit: Unit
+  table: pd.DataFrame
+  arrays: dict[str, np.ndarray]
+  nodes: int
+  elements: int
+  wall_time: float
+
+
+def run_unit(task: UnitTask) -> UnitOutput:
+  """Runs one unit through ``evaluate`` (resuming per grasp in its work dir) and returns it."""
+  from mjdefgrasp.api import evaluate
+  from mjdefgrasp.dataset.store import unit_name
+
+  started = time.perf_counter()
+  work = pathlib.Path(task.work_dir)
+  # On a cluster without a shared filesystem the driver's folder does not exist on the node:
+  # work in node-local scratch (losing only per-grasp resume for that task).
+  scratch = None if work.parent.is_dir() else tempfile.TemporaryDirectory(prefix="mjdefgrasp-unit-")
+  if scratch is not None:
+    work = pathlib.Path(scratch.name)
+  try:
+    kwargs = {"backend": task.backend.value} if task.backend is not Backend.MUJOCO else {}
+    table = evaluate(
+      task.unit.object.source,
+      young=task.unit.young,
+      material=task.material,
+      grasps=task.grasps,
+      tests=task.tests,
+      out=work,
+      seed=task.seed,
+      jobs=task.jobs,
+      scale=task.unit.object.scale,
+      protocol=task.protocol,
+      progress=task.progress,
+      **kwargs,
+    )
+    run_info = json.loads((work / "run.json").read_text())
+    size = run_info["objects"][task.unit.object.name]
+    arrays_file = work / "arrays" / f"{unit_name(task.unit.object.name, task.unit.young)}.h5"
+    arrays = defgraspsim.read_arrays(arrays_file) if arrays_file.exists() else {}
+  finally:
+    if scratch is not None:
+      scratch.cleanup()
+  return UnitOutput(
+    unit=task.unit, table=table, arrays=arrays, nodes=int(size["nodes"]), elements=int(size["elements"]),
+    wall_time=time.perf_counter() - started,
+  )
+
+
+def parallelism(n_units: int, grasps: int, cores: int) -> tuple[int, int]:
+  """(units run at once, evaluate worker processes per unit) for `cores` cores.
+
+  ``evaluate`` already spreads a unit's grasps over processes, so units run one at a time with
+  all cores when a unit has at least as many grasps as there are cores (the paper's 50 grasps),
+  which also keeps one unit's models in memory. Units with fewer grasps than cores would leave
+  cores idle, so several run at once; units × jobs never exceeds the cores (no oversubscription).
+  """
+  at_once = max(1, min(n_units, cores // max(1, grasps)))
+  return at_once, max(1, cores // at_once)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StudyReport:
+  """units: all of the study's; skipped: finished before this run; ran: finished by it."""
+
+  root: pathlib.Path
+  units: tuple[str, ...]
+  skipped: tuple[str, ...]
+  ran: tuple[str, ...]
+  table: pd.DataFrame | None
+
+
+def run(
+  config: StudyConfig,
+  *,
+  ray_address: str | None = None,
+  dry_run: bool = False,
+  progress: bool = True,
+  stream: typing.TextIO | None = None,
+) -> StudyReport:
+  """Runs (or, with dry_run, only plans) the study; returns what it did.
+
+  ray_address: None runs locally; "auto" or "HOST:PORT" joins a Ray cluster, "local" starts one
+  on this machine; an already initialised Ray session is used as it is.
+  """
+  stream = stream or sys.stderr
+  layout = StudyLayout(pathlib.Path(config.out))
+  study_units = units(config)
+  study_hash = config_hash(config)
+  done = layout.finished(study_units, study_hash)
+  pending = [u for u in study_units if u.name not in done]
+  sizes = _object_sizes(config)
+  if dry_run:
+    print(describe_plan(config, layout, study_units, done, sizes), file=stream)
+    return StudyReport(root=layout.root, units=tuple(u.name for u in study_units), skipped=tuple(sorted(done)), ran=(), table=None)
+
+  _check_runnable(config)
+  check_output(layout.root, estimate_bytes(config, pending, sizes))
+  _write_study_file(layout, config, study_hash)
+  total = len(study_units)
+  print(f"study {layout.root}: {total} units, {len(done)} finished before, {len(pending)} to run", file=stream)
+  finished = [len(done)]
+
+  def publish_output(output: UnitOutput) -> None:
+    publish(layout, output, tests=config.tests, unit_hash=_unit_hash(study_hash, output.unit))
+    finished[0] += 1
+    table = output.table
+    ok = int((table.status == "ok").sum()) if len(table) else 0
+    print(
+      f"[{finished[0]}/{total}] {output.unit.name}: {len(table)} grasps ({ok} ok) in {output.wall_time:.1f} s",
+      file=stream,
+      flush=True,
+    )
+
+  if pending:
+    count = grasps_per_unit(config)
+    if ray_address is not None:
+      _run_ray(config, layout, pending, count, ray_address, publish_output)
+    else:
+      _run_local(config, layout, pending, count, progress, publish_output)
+  table = read_table(layout.root)
+  _atomic(layout.root / RESULTS_FILE, lambda p: table.to_parquet(p, index=False))
+  return StudyReport(
+    root=layout.root,
+    units=tuple(u.name for u in study_units),
+    skipped=tuple(u.name for u in study_units if u.name in done),
+    ran=tuple(u.name for u in pending),
+    table=table,
+  )
+
+
+def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, progress: bool) -> UnitTask:
+  return UnitTask(
+    unit=unit,
+    material=dataclasses.replace(config.material, young=unit.young),
+    grasps=config.grasps,
+    tests=config.tests,
+    seed=config.seed,
+    backend=config.backend,
+    protocol=config.protocol,
+    work_dir=str(layout.work_dir(unit)),
+    jobs=jobs,
+    progress=progress,
+  )
+
+
+def _run_local(config, layout, pending, grasps, progress, publish_output) -> None:
+  cores = config.jobs or os.cpu_count() or 1
+  if config.backend is Backend.WARP:
+    at_once, jobs = 1, 1  # one GPU: units queue on it
+  else:
+    at_once, jobs = parallelism(len(pending), grasps, cores)
+  if at_once == 1:
+    for unit in pending:
+      publish_output(run_unit(_task(config, layout, unit, jobs=jobs, progress=progress)))
+    return
+  import multiprocessing
+  from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+  # `spawn`: a forked MuJoCo/OpenGL/Warp state is not safe to reuse.
+  with ProcessPoolExecutor(max_workers=at_once, mp_context=multiprocessing.get_context("spawn")) as pool:
+    running = {pool.submit(run_unit, _task(config, layout, u, jobs=jobs, progress=False)) for u in pending}
+    while running:
+      finished, running = wait(running, return_when=FIRST_COMPLETED)
+      for future in finished:
+        publish_output(future.result())
+
+
+def _run_ray(config, layout, pending, grasps, address, publish_output) -> None:
+  try:
+    import ray
+  except ImportError:
+    raise InputError("--ray needs Ray: pip install 'mjdefgrasp[ray]'") from None
+  if not ray.is_initialized():
+    ray.init(address=None if address == "local" else address)
+  cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
+  node_cpus = max([int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")] or [1])
+  if config.backend is Backend.WARP:
+    cpus, gpus = 1, 1
+  else:
+    _, cpus = parallelism(len(pending), grasps, cluster_cpus)
+    cpus, gpus = max(1, min(cpus, node_cpus)), 0
+  remote = ray.remote(run_unit).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
+  refs = [remote.remote(_task(config, layout, u, jobs=cpus, progress=False)) for u in pending]
+  while refs:
+    ready, refs = ray.wait(refs, num_returns=1)
+    for ref in ready:
+      publish_output(ray.get(ref))
+
+
+# -- publication ----------------------------------------------------------------------------
+
+
+def publish(layout: StudyLayout, output: UnitOutput, *, tests: tuple[str, ...], unit_hash: str) -> dict:
+  """Writes a finished unit into the study dataset; its manifest entry goes last."""
+  unit = output.unit
+  table = defgraspsim.normalize_table(output.table)
+  files = []
+  entry = {"unit": unit.name, "object": unit.object.name, "source": unit.object.source, "young": unit.young, "rows": len(table)}
+  if len(table):
+    part = layout.partition_file(unit)
+    part.parent.mkdir(parents=True, exist_ok=True)
+    rows = table.drop(columns=list(PARTITION_COLUMNS))
+    _atomic(part, lambda p: rows.to_parquet(p, index=False))
+    entry["table"] = str(part.relative_to(layout.root))
+    files.append(entry["table"])
+    exported = defgraspsim.write_unit(
+      layout.root / EXPORT_DIR, table, output.arrays, tests=tests, nodes=output.nodes, elements=output.elements
+    )
+    entry["defgraspsim"] = [str(p.relative_to(layout.root)) for p in exported]
+    files += entry["defgraspsim"]
+  entry.update(
+    files=files,
+    sha256={f: _sha256(layout.root / f) for f in files},
+    unit_hash=unit_hash,
+    wall_time=output.wall_time,
+    sim_time=float(table.sim_time.sum()) if len(table) else 0.0,
+    finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+  )
+  manifest = layout.manifest_file(unit)
+  manifest.parent.mkdir(parents=True, exist_ok=True)
+  _atomic(manifest, lambda p: p.write_text(json.dumps(entry, indent=2)))
+  return entry
+
+
+def _sha256(path: pathlib.Path) -> str:
+  digest = hashlib.sha256()
+  with open(path, "rb") as f:
+    for block in iter(lambda: f.read(1 << 20), b""):
+      digest.update(block)
+  return digest.hexdigest()
+
+
+def _atomic(path: pathlib.Path, write) -> None:
+  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+  try:
+    write(tmp)
+    os.replace(tmp, path)
+  finally:
+    if tmp.exists():
+      tmp.unlink()
+
+
+# -- cost estimate --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CostEstimate:
+  """core_seconds: estimated single-core wall time of the pending grasps [s]; per_unit: the same
+  per pending unit [s]; source: where the rate came from."""
+
+  core_seconds: float
+  per_unit: dict[str, float]
+  source: str
+
+
+def _measured_rows(layout: StudyLayout) -> pd.DataFrame:
+  """sim_time/wall_time of every grasp finished so far, published or still in a unit's partial/."""
+  rows = []
+  for path in sorted((layout.root / UNITS_DIR).glob("*/partial/*/grasp_*.npz")):
+    with np.load(path) as data:
+      row = json.loads(str(data["__row__"]))
+    rows.append({"object": row["object"], "sim_time": row.get("sim_time"), "wall_time": row.get("wall_time"), "unit": path.parent.name, "grasp_id": row["grasp_id"]})
+  frame = pd.DataFrame(rows, columns=["object", "sim_time", "wall_time", "unit", "grasp_id"])
+  return frame.dropna(subset=["sim_time", "wall_time"])
+
+
+def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit], sizes: dict[str, tuple[int, int]]) -> CostEstimate:
+  """Pending single-core time from measured step rates.
+
+  The rate is wall seconds per simulated second per tetrahedron, taken from the grasps this study
+  already finished (their sim_time and wall_time columns, partial units included), per object
+  where that object was measured, else the study's mean over objects, else the built-in rate
+  measured on the dev machine. Simulated time per grasp is the measured mean, else the
+  protocol's close+squeeze, lowering and hold times (pickup only: the dynamic tests are not
+  estimated before a measured grasp includes them).
+  """
+  measured = _measured_rows(layout)
+  count = grasps_per_unit(config)
+  if len(measured):
+    measured = measured.assign(elements=measured.object.map(lambda o: sizes.get(o, (0, np.nan))[1]))
+    measured = measured.dropna(subset=["elements"])
+  if len(measured):
+    rate_by_object = (measured.groupby("object").wall_time.sum() / measured.groupby("object").apply(lambda g: (g.sim_time * g.elements).sum())).to_dict()
+    mean_rate = float(measured.wall_time.sum() / (measured.sim_time * measured.elements).sum())
+    sim_per_grasp = float(measured.sim_time.mean())
+    source = f"rates measured on {len(measured)} finished grasps"
+  else:
+    rate_by_object = {}
+    mean_rate = DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT
+    pickup = config.protocol.pickup
+    sim_per_grasp = SQUEEZE_SIM_SECONDS + pickup.lowering_time + pickup.hold_time
+    source = f"built-in rate {DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT:.2g} s per simulated s per element (nothing measured yet)"
+    if set(config.tests) - {"pickup"}:
+      source += "; pickup only, dynamic tests not estimated until measured"
+  done_grasps = measured.groupby("unit").grasp_id.nunique().to_dict() if len(measured) else {}
+  per_unit = {}
+  for unit in pending:
+    elements = sizes[unit.object.name][1]
+    left = max(0, count - done_grasps.get(unit.name, 0))
+    per_unit[unit.name] = left * sim_per_grasp * rate_by_object.get(unit.object.name, mean_rate) * elements
+  return CostEstimate(core_seconds=float(sum(per_unit.values())), per_unit=per_unit, source=source)
+
+
+def describe_plan(config: StudyConfig, layout: StudyLayout, study_units: list[Unit], done: set[str], sizes) -> str:
+  pending = [u for u in study_units if u.name not in done]
+  cost = estimate_cost(config, layout, pending, sizes)
+  cores = config.jobs or os.cpu_count() or 1
+  lines = [
+    f"study {layout.root}: {len(config.objects)} objects × {len(config.moduli)} moduli = {len(study_units)} units, "
+    f"{grasps_per_unit(config)} grasps each, tests {', '.join(config.tests)}, backend {config.backend.value}",
+    f"{'unit':<28} {'elements':>8} {'status':<9} {'est. core-s':>11}",
+  ]
+  for unit in study_units:
+    status = "finished" if unit.name in done else "pending"
+    seconds = f"{cost.per_unit[unit.name]:.0f}" if unit.name in cost.per_unit else "-"
+    lines.append(f"{unit.name:<28} {sizes[unit.object.name][1]:>8} {status:<9} {seconds:>11}")
+  hours = cost.core_seconds / 3600
+  lines.append(
+    f"estimate: {cost.core_seconds:.0f} core-seconds ({hours:.2f} core-hours, about {hours / cores:.2f} h on {cores} cores) from {cost.source}"
+  )
+  lines.append(f"disk: about {estimate_bytes(config, pending, sizes) / 1e9:.2f} GB")
+  return "\n".join(lines)
+

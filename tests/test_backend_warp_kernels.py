@@ -1,0 +1,134 @@
+"""The Warp controller kernels equal the NumPy controllers the MuJoCo C backend runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+wp = pytest.importorskip("warp")
+pytest.importorskip("mujoco_warp")
+
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_kernels as kernels  # noqa: E402
+from mjdefgrasp.hand import control, rotations  # noqa: E402
+from mjdefgrasp.hand.target import HandTarget  # noqa: E402
+from mjdefgrasp.protocol import squeeze  # noqa: E402
+from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
+
+FLOAT32_RTOL = 2e-5
+
+
+@pytest.fixture(autouse=True)
+def _cpu():
+  with wp.ScopedDevice("cpu"):
+    yield
+
+
+def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
+  rng = np.random.default_rng(0)
+  protocol = ProtocolConfig()
+  dt = 2.0**-10  # step times exact in float32: no ties at the ramp and settle-window boundaries
+  s_params, _ = warp_backend._params(protocol, dt)
+  nworld, steps = 6, 400
+  target = rng.uniform(2.0, 8.0, nworld)
+  state = squeeze.initial_state(nworld)
+  dev = dict(
+    phase=wp.zeros(nworld, dtype=int), contact_time=wp.array(np.full(nworld, np.nan, np.float32)),
+    contact_separation=wp.array(np.full(nworld, np.nan, np.float32)), filtered=wp.zeros((nworld, 2), dtype=float),
+    integral=wp.zeros((nworld, 2), dtype=float), within_since=wp.array(np.full(nworld, np.nan, np.float32)),
+    converged_time=wp.array(np.full(nworld, np.nan, np.float32)),
+  )
+  ctrl = wp.zeros((nworld, 2), dtype=float)
+  touch_at = rng.integers(20, 80, (nworld, 2))
+  seen = set()
+  for k in range(steps):
+    t = k * dt
+    q = rng.uniform(0.0, 0.04, (nworld, 2))
+    v = rng.normal(scale=0.05, size=(nworld, 2))
+    in_contact = k >= touch_at
+    # forces that settle at the set point, so the law reaches CONVERGED
+    force = np.where(in_contact, 0.5 * target[:, None] * (1 + 0.01 * rng.normal(size=(nworld, 2))), 0.0)
+    expected, state = squeeze.squeeze_step(
+      state, time=t, timestep=dt, finger_position=q, finger_velocity=v, finger_force=force,
+      in_contact=in_contact, target_force=target, config=protocol.squeeze,
+    )
+    wp.launch(
+      kernels.squeeze_kernel, dim=nworld,
+      inputs=[
+        s_params, wp.array(np.full(nworld, t, np.float32)), wp.array(q.astype(np.float32)),
+        wp.array(v.astype(np.float32)), wp.vec2i(0, 1), wp.vec2i(0, 1), wp.array(force.astype(np.float32)),
+        wp.array(in_contact.astype(np.int32)), wp.array(target.astype(np.float32)), wp.vec2i(0, 1),
+        dev["phase"], dev["contact_time"], dev["contact_separation"], dev["filtered"], dev["integral"],
+        dev["within_since"], dev["converged_time"],
+      ],
+      outputs=[ctrl],
+    )
+    np.testing.assert_array_equal(dev["phase"].numpy(), state.phase)
+    np.testing.assert_allclose(ctrl.numpy(), expected, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(dev["filtered"].numpy(), state.filtered_force, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(dev["converged_time"].numpy(), state.converged_time, atol=1e-6)
+    seen.update(state.phase.tolist())
+  assert seen == {0, 1, 2}
+
+
+def test_hand_control_kernel_equals_hand_control():
+  rng = np.random.default_rng(1)
+  nworld, nbody = 5, 3
+  quat = rotations.normalize(rng.normal(size=(nworld, 4)))
+  pose = np.concatenate([rng.normal(scale=0.1, size=(nworld, 3)), quat], axis=1)
+  omega = rng.normal(size=(nworld, 3))
+  linvel = rng.normal(scale=0.1, size=(nworld, 3))
+  body_mass = np.array([0.9, 0.05, 0.05])
+  body_inertia = rng.uniform(1e-6, 1e-3, (nbody, 3))
+  xipos = pose[:, None, :3] + rng.normal(scale=0.05, size=(nworld, nbody, 3))
+  ximat = rotations.to_matrix(rotations.normalize(rng.normal(size=(nworld, nbody, 4))))
+  target = HandTarget(
+    position=pose[:, :3] + rng.normal(scale=1e-3, size=(nworld, 3)),
+    quat=rotations.normalize(quat + rng.normal(scale=1e-2, size=(nworld, 4))),
+    linear_velocity=rng.normal(size=(nworld, 3)), angular_velocity=rng.normal(size=(nworld, 3)),
+    linear_acceleration=rng.normal(size=(nworld, 3)), angular_acceleration=rng.normal(size=(nworld, 3)),
+  )
+  gains = control.HandGains()
+  inertia = control.composite_inertia(body_mass, body_inertia, xipos, ximat, pose[:, :3])
+  expected = control.hand_control(pose, np.concatenate([linvel, omega], axis=1), target, gains, inertia=inertia)
+
+  # the free joint stores the angular velocity in the body frame
+  local_omega = np.einsum("wji,wj->wi", rotations.to_matrix(quat), omega)
+  qpos = pose.astype(np.float32)
+  qvel = np.concatenate([linvel, local_omega], axis=1).astype(np.float32)
+  ctrl = wp.zeros((nworld, 6), dtype=float)
+  f32 = lambda a, dtype=wp.vec3: wp.array(np.asarray(a, np.float32), dtype=dtype)  # noqa: E731
+  wp.launch(
+    kernels.hand_control_kernel, dim=nworld,
+    inputs=[
+      wp.array(qpos), wp.array(qvel), f32(xipos), f32(ximat, wp.mat33), 0, 0, wp.array(np.arange(nbody, dtype=np.int32)),
+      f32(body_mass, float), f32(body_inertia), gains.linear_frequency**2, 2 * gains.damping_ratio * gains.linear_frequency,
+      gains.angular_frequency**2, 2 * gains.damping_ratio * gains.angular_frequency, f32(target.position),
+      f32(target.quat, wp.vec4), f32(target.linear_velocity), f32(target.angular_velocity),
+      f32(target.linear_acceleration), f32(target.angular_acceleration), wp.array(np.arange(6, dtype=np.int32)),
+    ],
+    outputs=[ctrl],
+  )
+  scale = np.abs(expected).max(axis=1, keepdims=True)
+  assert np.abs(ctrl.numpy() - expected).max() < 1e-4 * scale.max()
+
+
+def test_fork_copies_each_source_world_state():
+  import mujoco
+
+  model = mujoco.MjModel.from_xml_string(
+    '<mujoco><worldbody><body><freejoint/><geom size="0.1"/></body></worldbody></mujoco>'
+  )
+  seed = mujoco.MjData(model)
+  sizes = warp_backend.BufferSizes(nconmax=8, nccdmax=8, njmax=32)
+  d = warp_backend.put_batch(model, seed, 3, sizes)
+  qpos = np.tile(seed.qpos, (3, 1)).astype(np.float32)
+  qpos[:, 0] = [1.0, 2.0, 3.0]
+  d.qpos.assign(qpos)
+  d.qvel.assign(np.arange(18, dtype=np.float32).reshape(3, 6))
+  d.time.assign(np.array([0.1, 0.2, 0.3], np.float32))
+  out = warp_backend.fork(model, seed, d, np.array([2, 2, 0, 1]), sizes)
+  assert out.nworld == 4
+  np.testing.assert_array_equal(out.qpos.numpy(), qpos[[2, 2, 0, 1]])
+  np.testing.assert_array_equal(out.qvel.numpy(), d.qvel.numpy()[[2, 2, 0, 1]])
+  np.testing.assert_allclose(out.time.numpy(), [0.3, 0.3, 0.1, 0.2])

@@ -1,0 +1,271 @@
+"""Benchmark of the Warp backend against MuJoCo C: world-steps/s, battery wall time, GPU-hours.
+
+Self-contained (no network, no mesher): the objects are structured tetrahedral boxes of the prism's
+size (0.10 × 0.03 × 0.04 m) with ~300 and ~2,000 nodes, the hand attached, E = 2e5 Pa.
+
+Measures, in one run:
+  * MuJoCo C world-steps/s on this machine's CPU, one process and one process per core, each
+    stepping a grasp in contact with the C backend's own controllers;
+  * Warp world-steps/s at each --nworld (default 1, 64, 512, 2048, 8192) with the full per-step
+    controller sequence of the batch, in CUDA graphs, and the peak GPU memory per world;
+  * the wall time of the pickup test for --grasps grasps of one (object, E) as one batch, and from
+    it the four-test battery and DefGraspSim's study (34 objects × 50 grasps × 4 moduli × 4 tests)
+    in GPU-hours — a projection: the three dynamic tests are not on this backend yet and are
+    costed as 16 direction worlds per grasp for --dynamic-time simulated seconds each;
+  * whether 50 grasps × 16 directions of the ~2,000-node object fit in GPU memory.
+
+Usage: python tools/bench_warp.py [--json out.json] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import multiprocessing
+import os
+import pathlib
+import platform
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+PRISM = (0.10, 0.03, 0.04)
+OBJECTS = {"box300": (13, 4, 6), "box2000": (25, 8, 10)}  # nodes per axis: 312 and 2,000 nodes
+TOP_DOWN = np.array([0.0, 0.70710678, 0.70710678, 0.0])  # approach −z, closing along world y
+STUDY = dict(objects=34, grasps=50, moduli=4, tests=4)
+DIRECTIONS = 16
+GOAL_RATIO = 100.0
+GOAL_GPU_HOURS = 1.0
+# Fingers start this far outside the box's 3 cm sides, so timed steps are in contact [m].
+START_GAP = 0.001
+
+
+def _fail(message: str) -> None:
+  print(f"bench_warp: {message}", file=sys.stderr)
+  raise SystemExit(2)
+
+
+try:
+  import mujoco
+  import warp as wp
+
+  import mujoco_warp as mjw  # noqa: F401
+except ImportError as missing:
+  _fail(f"missing dependency ({missing}); install mujoco, mujoco-warp and warp-lang")
+
+from mjdefgrasp.backends import mujoco_c  # noqa: E402
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.material import Material  # noqa: E402
+from mjdefgrasp.mesh import io  # noqa: E402
+from mjdefgrasp.mesh.source import load_object  # noqa: E402
+from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
+from mjdefgrasp.scene.build import build_scene  # noqa: E402
+from mjdefgrasp.tetra.tetmesh import TetMesh, oriented  # noqa: E402
+
+
+def box_scene(counts: tuple[int, int, int], folder: pathlib.Path):
+  axes = [np.linspace(-e / 2, e / 2, c) for e, c in zip(PRISM, counts)]
+  nodes = np.array(list(itertools.product(*axes)))
+  index = np.arange(len(nodes)).reshape(counts)
+  tets = []
+  for cell in itertools.product(*(range(c - 1) for c in counts)):
+    for order in itertools.permutations(range(3)):
+      corner = np.array(cell)
+      tet = [index[tuple(corner)]]
+      for axis in order:
+        corner = corner.copy()
+        corner[axis] += 1
+        tet.append(index[tuple(corner)])
+      tets.append(tet)
+  path = folder / f"box_{len(nodes)}.msh"
+  io.save_tetmesh(TetMesh(nodes=nodes, tets=oriented(nodes, np.array(tets))), path)
+  return build_scene(load_object(path), Material(young=2e5))
+
+
+def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
+  """Top-down grasps across the 3 cm side at random positions along the box and heights [mesh frame]."""
+  x = rng.uniform(-0.035, 0.035, n)
+  z = rng.uniform(0.095, 0.106, n) - PRISM[2] / 2  # pads between the middle and the top of the box
+  return np.column_stack([x, np.zeros(n), z, np.tile(TOP_DOWN, (n, 1))])
+
+
+# -- MuJoCo C ---------------------------------------------------------------------------------
+_C_MODELS: dict = {}
+
+
+def _c_worker(args) -> tuple[int, float]:
+  counts, steps, warmup = args
+  key = counts
+  if key not in _C_MODELS:
+    folder = pathlib.Path(tempfile.mkdtemp())
+    _C_MODELS[key] = mujoco_c.prepare(box_scene(counts, folder), ProtocolConfig())
+  gm = _C_MODELS[key]
+  run = mujoco_c.GraspRun(gm, grasp_poses(1, np.random.default_rng(0))[0] + np.r_[gm.offset, np.zeros(4)])
+  run.data.qpos[gm.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
+  mujoco.mj_forward(run.model, run.data)
+  contacts = run.contacts()
+  for _ in range(warmup):
+    run.step(contacts)
+    contacts = run.contacts()
+  started = time.perf_counter()
+  for _ in range(steps):
+    run.step(contacts)
+    contacts = run.contacts()
+  return steps, time.perf_counter() - started
+
+
+def bench_c(counts, *, steps: int, warmup: int, processes: int) -> float:
+  if processes == 1:
+    done, seconds = _c_worker((counts, steps, warmup))
+    return done / seconds
+  with multiprocessing.get_context("spawn").Pool(processes) as pool:
+    outs = pool.map(_c_worker, [(counts, steps, warmup)] * processes)
+  # per-process rates summed: each process's own timed window, excluding its model setup
+  return sum(d / s for d, s in outs)
+
+
+# -- Warp -------------------------------------------------------------------------------------
+def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str) -> dict:
+  with wp.ScopedDevice(device):
+    poses = grasp_poses(nworld, np.random.default_rng(nworld))
+    sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+    for _ in range(warp_backend.MAX_RERUNS + 1):
+      wp.synchronize()
+      base = wp.get_mempool_used_mem_current(device) if device == "cuda" else 0
+      batch = warp_backend._Batch(wgm, poses, sizes)
+      qpos = batch.d.qpos.numpy()
+      qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
+      batch.d.qpos.assign(qpos)
+      mjw.forward(batch.m, batch.d)
+      batch._sense()
+      batch._chunk(warmup)  # loads every kernel; brings the fingers into contact
+      wp.synchronize()
+      overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
+      if overflow & warp_backend.BUFFER_OVERFLOWS:
+        sizes = sizes.grown(overflow, current_nnz=batch.d.njmax_nnz)
+        del batch
+        continue
+      if device == "cuda":
+        with wp.ScopedCapture() as capture:
+          batch._chunk(steps)
+        wp.capture_launch(capture.graph)  # one untimed launch
+        wp.synchronize()
+        started = time.perf_counter()
+        wp.capture_launch(capture.graph)
+        wp.synchronize()
+      else:
+        started = time.perf_counter()
+        batch._chunk(steps)
+      seconds = time.perf_counter() - started
+      overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
+      peak = (wp.get_mempool_used_mem_high(device) - base) if device == "cuda" else 0
+      return dict(
+        nworld=nworld, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
+        buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
+        mean_solver_iterations=float(batch.d.solver_niter.numpy().mean()),
+        peak_memory_per_world=peak / nworld, sizes=vars(sizes).copy(),
+      )
+  raise RuntimeError("buffers still overflow")
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--json", type=pathlib.Path, help="write the figures here")
+  parser.add_argument("--nworld", type=int, nargs="+", default=[1, 64, 512, 2048, 8192])
+  parser.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS))
+  parser.add_argument("--steps", type=int, default=50, help="timed Warp steps (one CUDA graph)")
+  parser.add_argument("--warmup", type=int, default=50, help="Warp steps before timing")
+  parser.add_argument("--c-steps", type=int, default=300)
+  parser.add_argument("--grasps", type=int, default=50, help="grasps of the pickup battery run")
+  parser.add_argument("--dynamic-time", type=float, default=1.5,
+                      help="simulated seconds per dynamic test and direction, for the projection [s]")
+  parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
+  parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
+  args = parser.parse_args()
+  if args.device == "cuda" and not warp_backend.cuda_available():
+    _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
+  if args.quick:
+    args.nworld, args.objects, args.grasps = [1, 64], ["box300"], 0
+  for n in (args.steps, args.warmup):
+    if n % warp_backend.CHECK_EVERY:
+      _fail(f"--steps and --warmup must be multiples of {warp_backend.CHECK_EVERY}")
+
+  device_name = wp.get_device(args.device).name if args.device == "cuda" else platform.processor()
+  out = dict(card=device_name, cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
+             versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={})
+  print(f"device: {device_name}; CPU cores: {os.cpu_count()}")
+  folder = pathlib.Path(tempfile.mkdtemp())
+  for name in args.objects:
+    counts = OBJECTS[name]
+    scene = box_scene(counts, folder)
+    nodes = scene.object.tet.num_nodes
+    entry = dict(nodes=nodes, elements=scene.object.tet.num_elements)
+    one = bench_c(counts, steps=args.c_steps, warmup=200, processes=1)
+    cores = bench_c(counts, steps=args.c_steps, warmup=200, processes=os.cpu_count() or 1)
+    entry["c_steps_per_s_one_core"], entry["c_steps_per_s_all_cores"] = one, cores
+    print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()}")
+    wgm = warp_backend.prepare(scene, ProtocolConfig())
+    entry["warp"] = []
+    for nworld in args.nworld:
+      try:
+        row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device)
+      except RuntimeError as error:  # CUDA out of memory and the like: recorded, not hidden
+        row = dict(nworld=nworld, error=str(error).splitlines()[0])
+        print(f"  nworld {nworld:5d}: {row['error']}")
+        entry["warp"].append(row)
+        continue
+      row["ratio_to_c_one_core"] = row["world_steps_per_s"] / one
+      entry["warp"].append(row)
+      print(
+        f"  nworld {nworld:5d}: {row['world_steps_per_s']:9.0f} world-steps/s = {row['ratio_to_c_one_core']:6.1f}x one C core"
+        f" (goal {GOAL_RATIO:g}x); {row['peak_memory_per_world'] / 2**20:7.2f} MiB/world;"
+        f" solver iterations {row['mean_solver_iterations']:.0f}{'; ITERATION CAP HIT' if row['iteration_cap_hit'] else ''}"
+        f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
+      )
+    if args.grasps:
+      poses = grasp_poses(args.grasps, np.random.default_rng(7))
+      outcome = warp_backend.simulate_pickup_batch(wgm, poses, ProtocolConfig(), device=args.device)
+      pickup_wall = outcome.report.wall_time
+      statuses = {}
+      for r in outcome.results:
+        statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
+      good = [row for row in entry["warp"] if "error" not in row]
+      best = max(good, key=lambda row: row["world_steps_per_s"])["world_steps_per_s"] if good else float("nan")
+      dt = float(wgm.model.opt.timestep)
+      dynamic_wall = 3 * args.grasps * DIRECTIONS * (args.dynamic_time / dt) / best
+      battery = pickup_wall + dynamic_wall
+      units = STUDY["objects"] * STUDY["moduli"]
+      entry["battery"] = dict(
+        grasps=args.grasps, pickup_wall_s=pickup_wall, pickup_steps=outcome.report.steps, statuses=statuses,
+        reruns=len(outcome.report.reruns), dynamic_projection_s=dynamic_wall, battery_projection_s=battery,
+        study_gpu_hours=units * battery / 3600.0, peak_memory_bytes=outcome.report.peak_memory,
+      )
+      print(
+        f"  pickup of {args.grasps} grasps in one batch: {pickup_wall:.1f} s wall ({outcome.report.steps} steps; {statuses})\n"
+        f"  four-test battery (dynamic tests projected at {best:.0f} world-steps/s): {battery:.1f} s\n"
+        f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
+        f"{STUDY['tests']} tests): {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
+      )
+    if name == "box2000" and args.device == "cuda":
+      nworld = STUDY["grasps"] * DIRECTIONS
+      try:
+        row = bench_warp_steps(wgm, nworld, steps=10, warmup=10, device=args.device)
+        entry["fits_50x16"] = dict(fits=True, peak_memory_bytes=row["peak_memory_per_world"] * nworld)
+        print(f"  {nworld} worlds (50 grasps x 16 directions): fit, {row['peak_memory_per_world'] * nworld / 2**30:.2f} GiB")
+      except RuntimeError as error:
+        entry["fits_50x16"] = dict(fits=False, error=str(error).splitlines()[0])
+        print(f"  {nworld} worlds: did not fit ({error})")
+    out["objects"][name] = entry
+  if args.json:
+    args.json.write_text(json.dumps(out, indent=2, default=float))
+    print(f"\nwrote {args.json}")
+
+
+if __name__ == "__main__":
+  main()

@@ -4,7 +4,7 @@ Importing the package registers the co-rotational elasticity plugin with MuJoCo,
 written by ``mjdefgrasp build`` load with ``mujoco.MjModel.from_xml_path``.
 """
 
-from mjdefgrasp import elasticity as _elasticity  # registers the co-rotational plugin
+from mjdefgrasp import elasticity as _elasticity  # noqa: F401  (registers the co-rotational plugin)
 from mjdefgrasp.errors import InputError, SimulationError
 from mjdefgrasp.material import ElasticModel, Material
 

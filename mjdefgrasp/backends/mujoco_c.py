@@ -337,7 +337,6 @@ def run_grasp(
 def _squeeze(run: GraspRun, result: PickupResult) -> bool:
   """Closes and squeezes to F_p; fills the features and at-force arrays. False on failure."""
   gm, data = run.gm, run.data
-  cfg = gm.protocol
   if run.hand_touches_object():
     result.status, result.failure_reason = GraspStatus.INITIAL_COLLISION, "hand intersects the object at the grasp pose"
     return False
@@ -366,7 +365,6 @@ def _squeeze(run: GraspRun, result: PickupResult) -> bool:
     pre_contact_se=np.asarray(pre.strain_energy),
     se_at_force=np.asarray(force.strain_energy),
   )
-  del cfg
   return True
 
 

@@ -30,6 +30,7 @@ from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene import rigid
 from mjdefgrasp.scene.build import Scene, SceneConfig, build_scene
+from mjdefgrasp.tetra.mesher import TetraConfig
 
 
 class Test(enum.Enum):
@@ -204,9 +205,12 @@ def evaluate(
   seed: int = 0,
   jobs: int | None = None,
   scale: float = 1.0,
+  element_size: float | None = None,
   protocol: ProtocolConfig = ProtocolConfig(),
   dynamic: DynamicConfig = DynamicConfig(),
   scene_config: SceneConfig = SceneConfig(),
+  backend: str = "mujoco",
+  device: str = "cuda",
   progress: bool = True,
 ) -> pd.DataFrame:
   """Evaluates grasps on an object for each Young's modulus and returns the results table.
@@ -221,13 +225,19 @@ def evaluate(
     seed: seeds the grasp sampler; the simulation itself is deterministic.
     jobs: worker processes (default: all CPU cores).
     scale: mesh file units to metres.
+    element_size: target tetrahedron edge [m] (None: the mesher's default; primitives then use
+      their shipped meshes).
+    backend: "mujoco" (MuJoCo C, grasps over processes), "warp" (MuJoCo Warp, every grasp of an
+      (object, E) as worlds of one batch) or "auto" (Warp when a CUDA device exists).
+    device: Warp device, "cuda" or "cpu".
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
   tests = parse_tests(tests)
+  backend = resolve_backend(backend, tests)
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
-  obj = load_object(object, scale=scale)
+  obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   grasp_set = grasp_candidates(obj, grasps=grasps, friction=material.friction, seed=seed)
   out_dir = pathlib.Path(out) if out is not None else pathlib.Path(tempfile.mkdtemp(prefix="mjdefgrasp-"))
   config = {
@@ -257,6 +267,9 @@ def evaluate(
   by_unit = dict(zip(units, materials))
   n_nodes, n_elements = obj.tet.num_nodes, obj.tet.num_elements
 
+  if backend == "warp":
+    _evaluate_on_warp(tasks, scenes, grasp_set, by_unit, obj.name, protocol, device, store, progress, total)
+    tasks = []
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
     # Grasps go in chunks of `jobs`: phase 1 (squeeze, pickup, forks) for the chunk, then phase 2
     # (every direction of every dynamic test) spread over all workers; a grasp is saved once all
@@ -303,6 +316,38 @@ def evaluate(
     "units": {unit: {"object": obj.name, "young": mat.young} for unit, mat in by_unit.items()},
   }
   return store.finalize(units, run_info=run_info, array_shapes=schema.ARRAY_SHAPES)
+
+
+def resolve_backend(backend: str, tests: tuple[Test, ...]) -> str:
+  """"mujoco" or "warp" for the requested backend name and tests."""
+  from mjdefgrasp.backends import warp as warp_backend
+
+  name = backend.strip().lower()
+  if name not in ("mujoco", "warp", "auto"):
+    raise InputError(f"unknown backend {backend!r}; choose mujoco, warp or auto")
+  only_pickup = set(tests) == {Test.PICKUP}
+  if name == "auto":
+    return "warp" if warp_backend.cuda_available() and only_pickup else "mujoco"
+  if name == "warp" and not only_pickup:
+    raise InputError("the Warp backend runs the pickup test only so far; use --tests pickup or --backend mujoco")
+  return name
+
+
+def _evaluate_on_warp(tasks, scenes, grasp_set, by_unit, obj_name, protocol, device, store, progress, total) -> None:
+  """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp."""
+  from mjdefgrasp.backends import warp as warp_backend
+
+  device = warp_backend.resolve_device(device)
+  with _progress(total, total - len(tasks), progress, f"{obj_name} grasps (warp, {device})") as bar:
+    for unit in dict.fromkeys(u for u, _ in tasks):
+      ids = [i for u, i in tasks if u == unit]
+      prepared = warp_backend.prepare(scenes[unit], protocol)
+      results = warp_backend.run_pickup_batch(prepared, grasp_set.poses[ids], protocol, device=device)
+      for grasp_id, result in zip(ids, results):
+        columns, arrays = _dynamic_outcome((Test.PICKUP,), {}, {}, 0, 0)
+        row = _row(obj_name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, prepared.grasp.target_force, prepared.grasp.mass, columns)
+        store.save_grasp(unit, grasp_id, row, {**_arrays(result), **arrays})
+        bar.update()
 
 
 class _Executor:

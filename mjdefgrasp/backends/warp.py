@@ -210,8 +210,13 @@ class BatchReport:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class BatchOutcome:
+  """results, report; forks: per world, the state fork_delay after the platform's lowest point
+  (mujoco_c.Fork, None where the grasp dropped or still touched the platform; None when no
+  fork_delay was given)."""
+
   results: list[PickupResult]
   report: BatchReport
+  forks: list[mujoco_c.Fork | None] | None = None
 
 
 def run_pickup_batch(
@@ -239,6 +244,7 @@ def simulate_pickup_batch(
   capture_graph: bool | None = None,
   iterations: int | None = None,
   tolerance: float | None = None,
+  fork_delay: float | None = None,
 ) -> BatchOutcome:
   """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
 
@@ -248,6 +254,8 @@ def simulate_pickup_batch(
   conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
   or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
   solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
+  fork_delay: also fork each world this long [s] after the platform reached its lowest point
+  (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
   """
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
@@ -265,7 +273,7 @@ def simulate_pickup_batch(
     overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
     if not overflow:
       with wp.ScopedDevice(device):
-        batch = _Batch(wgm, poses, sizes, iterations=iterations, tolerance=tolerance)
+        batch = _Batch(wgm, poses, sizes, iterations=iterations, tolerance=tolerance, fork_delay=fork_delay)
         overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
       if not overflow & BUFFER_OVERFLOWS:
         break
@@ -291,7 +299,33 @@ def simulate_pickup_batch(
     other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
-  return BatchOutcome(results=results, report=report)
+  forks = None if fork_delay is None else [_fork(wgm, host, w) for w in range(len(poses))]
+  return BatchOutcome(results=results, report=report, forks=forks)
+
+
+def _fork(wgm: WarpGraspModel, host: dict, w: int) -> mujoco_c.Fork | None:
+  """The captured fork of world w as the C backend's Fork (its state in the C model's layout)."""
+  code = int(host["ev_status"][w])
+  if not (host["fork_taken"][w] and host["fork_off"][w]) or code not in (kernels.STATUS_OK, kernels.STATUS_DROPPED_ON_PLATFORM):
+    return None
+  gm = wgm.grasp
+  data = mujoco.MjData(gm.model)
+  mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco_c._STATE)
+  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+    getattr(data, name)[:] = host[f"fork_{name}"][w]
+  data.time = float(host["fork_snap_time"][w])
+  state = np.empty(mujoco.mj_stateSize(gm.model, mujoco_c._STATE))
+  mujoco.mj_getState(gm.model, data, state, mujoco_c._STATE)
+  rotation = host["fork_snap_rotation"][w]
+  pads = host["fork_snap_pads"][w]
+  tips = pads + (FRANKA.distal_edge_z - FRANKA.pad_centre_z) * rotation[:, 2][None]
+  return mujoco_c.Fork(
+    state=state,
+    hand_pose=host["poses_world"][w].copy(),
+    object_com=host["fork_snap_nodes"][w].mean(axis=0),
+    fingertip_midpoint=tips.mean(axis=0),
+    finger_positions=host["fork_snap_finger_q"][w].copy(),
+  )
 
 
 def _seed_overflow(seed: mujoco.MjData, sizes: BufferSizes) -> int:
@@ -369,7 +403,10 @@ def fork(model: mujoco.MjModel, seed: mujoco.MjData, d, sources: np.ndarray, siz
 class _Batch:
   """One attempt: device buffers, the step sequence and the chunked loop (current Warp device)."""
 
-  def __init__(self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None, tolerance: float | None = None):
+  def __init__(
+    self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None,
+    tolerance: float | None = None, fork_delay: float | None = None,
+  ):
     gm, model = wgm.grasp, wgm.model
     ids = gm.hand
     self.wgm, self.sizes = wgm, sizes
@@ -449,6 +486,11 @@ class _Batch:
     )
     self.saturated = ints()
     self.snap = {key: self._snapshot() for key in ("force", "lift", "end")}
+    self.fork_offset = None if fork_delay is None else gm.protocol.pickup.lowering_time + float(fork_delay)
+    if self.fork_offset is not None:
+      rows = lambda name: wp.zeros(getattr(self.d, name).shape, dtype=float)  # noqa: E731
+      self.fork = dict(flag=ints(), taken=ints(), off=ints(), snap=self._snapshot())
+      self.fork.update({name: rows(name) for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")})
     self.steps = 0
 
   def _snapshot(self) -> dict:
@@ -519,6 +561,8 @@ class _Batch:
         inputs=[d.qpos, d.qvel, d.flexvert_xpos, self.target["pos"], 1],
         outputs=[dv["nonfinite"], dv["speed"], dv["spread"]],
       )
+    if self.fork_offset is not None:
+      self._capture_fork()
     wp.launch(
       kernels.pickup_events_kernel,
       dim=self.nworld,
@@ -550,6 +594,31 @@ class _Batch:
       kernels.count_saturation_kernel, dim=self.nworld,
       inputs=[ev["world_phase"], d.solver_niter, self.iterations], outputs=[self.saturated],
     )
+
+  def _capture_fork(self) -> None:
+    d, fk, s = self.d, self.fork, self.fork["snap"]
+    wp.launch(
+      kernels.fork_events_kernel,
+      dim=self.nworld,
+      inputs=[
+        float(self.fork_offset), 0.5 * self.squeeze_params.timestep, d.time, self.ev["world_phase"],
+        self.ev["pickup_start"], self.contacts["on_platform"], fk["taken"], fk["off"],
+      ],
+      outputs=[fk["flag"]],
+    )
+    wp.launch(
+      kernels.capture_small_kernel,
+      dim=self.nworld,
+      inputs=[
+        fk["flag"], d.time, d.qpos, self.finger_qpos, d.xmat, self.ids.hand_body, d.site_xpos, self.pad_sites,
+        self.contacts["count"], self.contacts["point_sum"], self.sq["filtered"],
+      ],
+      outputs=[s["time"], s["finger_q"], s["rotation"], s["pads"], s["count"], s["point_sum"], s["filtered"]],
+    )
+    wp.launch(kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert), inputs=[fk["flag"], d.flexvert_xpos, self.vert_start], outputs=[s["nodes"]])
+    for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+      if fk[name].shape[1]:
+        wp.launch(kernels.capture_rows_kernel, dim=fk[name].shape, inputs=[fk["flag"], getattr(d, name)], outputs=[fk[name]])
 
   def _step(self, check: bool) -> None:
     self._control()
@@ -599,6 +668,13 @@ class _Batch:
       out.update({f"{key}_{k}": v.numpy().astype(np.float64) for k, v in snap.items()})
     out["saturated"] = self.saturated.numpy()
     out["overflow"] = self.d.overflow.numpy()
+    out["poses_world"] = self.poses_world
+    if self.fork_offset is not None:
+      for k, v in self.fork.items():
+        if k == "snap":
+          out.update({f"fork_snap_{j}": a.numpy().astype(np.float64) for j, a in v.items()})
+        else:
+          out[f"fork_{k}"] = v.numpy().astype(np.float64) if k in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl") else v.numpy()
     return out
 
 

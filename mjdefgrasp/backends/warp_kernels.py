@@ -596,3 +596,213 @@ def gather_rows_bool_kernel(src: wp.array2d(dtype=bool), rows: wp.array(dtype=in
 def gather_float_kernel(src: wp.array(dtype=float), rows: wp.array(dtype=int), dst: wp.array(dtype=float)):
   i = wp.tid()
   dst[i] = src[rows[i]]
+
+
+# -- dynamic tests ------------------------------------------------------------------------------
+# Columns of the per-step trajectory table of a dynamic test (host float64, stored float32). All
+# worlds of a test share the scalar profile x(τ) (displacement [m] or angle [rad]) at step k;
+# `mjdefgrasp.hand.trajectory.discrete_target`'s differences of it are taken on the host in
+# float64, so the float32 kernel never subtracts nearly equal poses.
+TRAJ_X = 0  # x_k: displacement (translation) or angle (rotation)
+TRAJ_V = 1  # (x_k − x_{k−1}) / h
+TRAJ_A = 2  # ((x_{k+1} − x_k) − (x_k − x_{k−1})) / h²
+TRAJ_COS = 3  # cos x_k
+TRAJ_SIN = 4  # sin x_k
+TRAJ_COS_HALF = 5  # cos(x_k / 2)
+TRAJ_SIN_HALF = 6  # sin(x_k / 2)
+TRAJ_V_SIN = 7  # sin Δ⁻ / h, Δ⁻ = x_k − x_{k−1}
+TRAJ_V_VERS = 8  # (1 − cos Δ⁻) / h
+TRAJ_A_SIN = 9  # (sin Δ⁺ − sin Δ⁻) / h², Δ⁺ = x_{k+1} − x_k
+TRAJ_A_VERS = 10  # ((1 − cos Δ⁺) + (1 − cos Δ⁻)) / h²
+TRAJ_REC_FIRST = 11  # reorientation: first recording slot reached after step k (as float)
+TRAJ_REC_LAST = 12  # one past the last slot reached after step k (== first: none)
+TRAJ_COLUMNS = 13
+
+MOTION_TRANSLATE = 0
+MOTION_ROTATE = 1
+
+
+@wp.kernel
+def fork_events_kernel(
+  fork_offset: float,
+  half_step: float,
+  time: wp.array(dtype=float),
+  world_phase: wp.array(dtype=int),
+  pickup_start: wp.array(dtype=float),
+  on_platform: wp.array(dtype=int),
+  # state, updated in place
+  taken: wp.array(dtype=int),
+  off_platform: wp.array(dtype=int),
+  # out: capture request for this step
+  flag: wp.array(dtype=int),
+):
+  """Forks a lifting world `fork_offset` [s] after its pickup started (mujoco_c._lift's fork).
+
+  Runs before pickup_events_kernel: a world that drops in this very step still forks here, and
+  its final status (dropped) voids the fork, as in C where the drop returns before the fork.
+  The half-step tolerance picks the step nearest the fork time despite float32 time.
+  """
+  w = wp.tid()
+  flag[w] = 0
+  if world_phase[w] != WORLD_PICKUP or taken[w] != 0:
+    return
+  if time[w] >= pickup_start[w] + fork_offset - half_step:
+    taken[w] = 1
+    flag[w] = 1
+    if on_platform[w] == 0:
+      off_platform[w] = 1
+
+
+@wp.kernel
+def capture_rows_kernel(flag: wp.array(dtype=int), src: wp.array2d(dtype=float), dst: wp.array2d(dtype=float)):
+  """dst[w] = src[w] for flagged worlds, one thread per (world, column)."""
+  w, j = wp.tid()
+  if flag[w] != 0:
+    dst[w, j] = src[w, j]
+
+
+@wp.kernel
+def capture_time_kernel(flag: wp.array(dtype=int), time: wp.array(dtype=float), out: wp.array(dtype=float)):
+  w = wp.tid()
+  if flag[w] != 0:
+    out[w] = time[w]
+
+
+@wp.kernel
+def trajectory_kernel(
+  motion: int,
+  table: wp.array2d(dtype=float),
+  step: wp.array(dtype=int),
+  pose0_pos: wp.array(dtype=wp.vec3),
+  pose0_quat: wp.array(dtype=wp.vec4),
+  axis: wp.array(dtype=wp.vec3),
+  pivot: wp.array(dtype=wp.vec3),
+  # out
+  target_pos: wp.array(dtype=wp.vec3),
+  target_quat: wp.array(dtype=wp.vec4),
+  target_linvel: wp.array(dtype=wp.vec3),
+  target_angvel: wp.array(dtype=wp.vec3),
+  target_linacc: wp.array(dtype=wp.vec3),
+  target_angacc: wp.array(dtype=wp.vec3),
+):
+  """discrete_target of linear_jerk_ramp (translate) or of a rotation about (pivot, axis) (rotate).
+
+  Rotation by x about unit axis a: r_k = R(x_k) r_0 with r_0 the start pose's origin relative to
+  the pivot; with K r = a × r, R(φ) = I + sin φ K + (1 − cos φ) K², so the backward difference is
+  (sin Δ⁻ K − (1 − cos Δ⁻) K²) r_k / h and the second difference follows from the table columns.
+  """
+  w = wp.tid()
+  k = wp.min(step[0], table.shape[0] - 1)
+  a = axis[w]
+  if motion == MOTION_TRANSLATE:
+    target_pos[w] = pose0_pos[w] + table[k, TRAJ_X] * a
+    target_quat[w] = pose0_quat[w]
+    target_linvel[w] = table[k, TRAJ_V] * a
+    target_linacc[w] = table[k, TRAJ_A] * a
+    target_angvel[w] = wp.vec3(0.0)
+    target_angacc[w] = wp.vec3(0.0)
+    return
+  r0 = pose0_pos[w] - pivot[w]
+  r = table[k, TRAJ_COS] * r0 + table[k, TRAJ_SIN] * wp.cross(a, r0) + (1.0 - table[k, TRAJ_COS]) * wp.dot(a, r0) * a
+  kr = wp.cross(a, r)
+  kkr = wp.cross(a, kr)
+  spin = wp.vec4(table[k, TRAJ_COS_HALF], table[k, TRAJ_SIN_HALF] * a[0], table[k, TRAJ_SIN_HALF] * a[1], table[k, TRAJ_SIN_HALF] * a[2])
+  q = quat_mul(spin, pose0_quat[w])
+  target_pos[w] = pivot[w] + r
+  target_quat[w] = q / wp.length(q)
+  target_linvel[w] = table[k, TRAJ_V_SIN] * kr - table[k, TRAJ_V_VERS] * kkr
+  target_linacc[w] = table[k, TRAJ_A_SIN] * kr + table[k, TRAJ_A_VERS] * kkr
+  target_angvel[w] = table[k, TRAJ_V] * a
+  target_angacc[w] = table[k, TRAJ_A] * a
+
+
+@wp.kernel
+def direction_events_kernel(
+  step: wp.array(dtype=int),
+  timestep: float,
+  grace: float,
+  qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
+  finger_count: wp.array2d(dtype=int),
+  # state, updated in place
+  done: wp.array(dtype=int),
+  diverged: wp.array(dtype=int),
+  lost_since: wp.array2d(dtype=float),
+  loss_time: wp.array(dtype=float),
+  end_step: wp.array(dtype=int),
+):
+  """mujoco_c.run_direction's per-step checks, per world; times relative to the fork [s].
+
+  The relative time is (step + 1) h, exact, rather than float32 data.time − t0.
+  """
+  w = wp.tid()
+  if done[w] != 0:
+    return
+  k = step[0]
+  t = float(k + 1) * timestep
+  finite = bool(True)
+  for i in range(qpos.shape[1]):
+    if not wp.isfinite(qpos[w, i]):
+      finite = False
+  for i in range(qvel.shape[1]):
+    if not wp.isfinite(qvel[w, i]):
+      finite = False
+  if not finite:
+    diverged[w] = 1
+    done[w] = 1
+    end_step[w] = k + 1
+    return
+  lost = bool(False)
+  first = float(wp.inf)
+  for f in range(2):
+    if finger_count[w, f] > 0:
+      lost_since[w, f] = wp.nan
+    elif wp.isnan(lost_since[w, f]):
+      lost_since[w, f] = t
+    if not wp.isnan(lost_since[w, f]):
+      first = wp.min(first, lost_since[w, f])
+      if t - lost_since[w, f] > grace:
+        lost = True
+  if lost:
+    loss_time[w] = first
+    done[w] = 1
+    end_step[w] = k + 1
+
+
+@wp.kernel
+def record_nodes_kernel(
+  table: wp.array2d(dtype=float),
+  step: wp.array(dtype=int),
+  done: wp.array(dtype=int),
+  flexvert_xpos: wp.array2d(dtype=wp.vec3),
+  vert_start: int,
+  nodes: wp.array3d(dtype=wp.vec3),
+):
+  """Reorientation: copies a running world's nodes into the slots whose angle this step reached."""
+  w, v = wp.tid()
+  k = wp.min(step[0], table.shape[0] - 1)
+  if done[w] != 0:
+    return
+  for slot in range(int(table[k, TRAJ_REC_FIRST]), int(table[k, TRAJ_REC_LAST])):
+    nodes[w, slot, v] = flexvert_xpos[w, vert_start + v]
+
+
+@wp.kernel
+def finish_recording_kernel(
+  table: wp.array2d(dtype=float),
+  step: wp.array(dtype=int),
+  slots: int,
+  done: wp.array(dtype=int),
+  end_step: wp.array(dtype=int),
+):
+  """Reorientation: a world that recorded its last angle is done (C breaks there)."""
+  w = wp.tid()
+  k = wp.min(step[0], table.shape[0] - 1)
+  if done[w] == 0 and int(table[k, TRAJ_REC_LAST]) >= slots:
+    done[w] = 1
+    end_step[w] = k + 1
+
+
+@wp.kernel
+def tick_kernel(step: wp.array(dtype=int)):
+  step[0] = step[0] + 1

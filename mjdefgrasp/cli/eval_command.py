@@ -22,7 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     default=None,
     help="comma-separated tests: pickup,reorient,linear,angular (default: all four; with no OBJECT, the quick demo runs pickup only)",
   )
-  parser.add_argument("--backend", default="mujoco", choices=["mujoco"], help="simulation engine (MuJoCo C)")
+  parser.add_argument(
+    "--backend", default="mujoco", choices=["mujoco", "warp", "auto"],
+    help="mujoco (MuJoCo C, default), warp (MuJoCo Warp batch; pickup so far) or auto (Warp when CUDA exists)",
+  )
+  parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"], help="Warp device (default cuda)")
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
@@ -67,7 +71,10 @@ def run(args) -> int:
     seed=args.seed,
     jobs=args.jobs,
     scale=args.scale,
+    element_size=args.element_size,
     protocol=protocol,
+    backend=args.backend,
+    device=args.device,
     progress=not args.quiet,
   )
   print(summary(table))

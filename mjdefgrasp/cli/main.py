@@ -1,4 +1,4 @@
-"""The ``mjdefgrasp`` command: ``build`` (object → MJCF), ``eval`` (grasp battery), ``analyze``, ``report``."""
+"""The ``mjdefgrasp`` command: ``build``, ``eval``, ``analyze``, ``report``, ``study``, ``import-defgraspsim``."""
 
 from __future__ import annotations
 
@@ -69,6 +69,15 @@ def make_parser() -> argparse.ArgumentParser:
   report = sub.add_parser("report", help="self-contained HTML report of eval results")
   analysis_commands.add_report_arguments(report)
   report.set_defaults(run=analysis_commands.run_report)
+
+  from mjdefgrasp.cli import study_commands
+
+  study = sub.add_parser("study", help="multi-object, multi-modulus study (resumable; local or Ray)")
+  study_commands.add_study_arguments(study)
+  study.set_defaults(run=study_commands.run_study)
+  importer = sub.add_parser("import-defgraspsim", help="convert DefGraspSim result files into our table")
+  study_commands.add_import_arguments(importer)
+  importer.set_defaults(run=study_commands.run_import)
   return parser
 
 

@@ -78,7 +78,8 @@ def normalize_table(table: pd.DataFrame) -> pd.DataFrame:
     if column not in table:
       table[column] = np.nan
     if column in TEXT_COLUMNS:
-      table[column] = table[column].fillna("").astype(str)
+      values = table[column].astype(object)
+      table[column] = values.where(values.notna(), "").astype(str)
     elif column in INT_COLUMNS:
       table[column] = pd.to_numeric(table[column], errors="coerce").fillna(0).astype(np.int64)
     else:

@@ -46,6 +46,7 @@ from mjdefgrasp.dataset import defgraspsim
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
 from mjdefgrasp.protocol.config import ProtocolConfig
+from mjdefgrasp.protocol.dynamic import DynamicConfig
 
 TABLE_DIR = "table"
 UNITS_DIR = "units"
@@ -99,6 +100,7 @@ class StudyConfig:
     seed: grasp-sampler seed.
     backend: simulation engine.
     protocol: the grasp protocol, with any overrides applied.
+    dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
     jobs: CPU cores to use locally (None: all).
   """
@@ -111,6 +113,7 @@ class StudyConfig:
   seed: int = 0
   backend: Backend = Backend.MUJOCO
   protocol: ProtocolConfig = ProtocolConfig()
+  dynamic: DynamicConfig = DynamicConfig()
   out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
   jobs: int | None = None
 
@@ -155,7 +158,7 @@ def units(config: StudyConfig) -> list[Unit]:
 
 # -- configuration --------------------------------------------------------------------------
 
-_TOP_KEYS = frozenset({"objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "out", "jobs"})
+_TOP_KEYS = frozenset({"objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "dynamic", "out", "jobs"})
 
 
 def load_config(path: str | pathlib.Path | None = None, *, preset: str | None = None, overrides: typing.Sequence[str] = ()) -> StudyConfig:
@@ -247,6 +250,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   except ValueError:
     raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
   protocol = protocol_from_dict(dict(data.get("protocol", {})), source=source)
+  dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
   jobs = data.get("jobs")
   return StudyConfig(
@@ -258,6 +262,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     seed=int(data.get("seed", 0)),
     backend=backend,
     protocol=protocol,
+    dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
     jobs=None if jobs in (None, 0) else int(jobs),
   )
@@ -293,6 +298,10 @@ def _replace(obj, overrides: dict, *, where: str, source: str):
       if not isinstance(value, dict):
         raise InputError(f"{source}: {where}{key} is a table of settings, got {value!r}")
       changes[key] = _replace(current, value, where=f"{where}{key}.", source=source)
+    elif isinstance(current, tuple):
+      if not isinstance(value, (list, tuple)):
+        raise InputError(f"{source}: {where}{key} is a list, got {value!r}")
+      changes[key] = tuple(value)
     else:
       changes[key] = _coerce(value, hints.get(key), name=f"{where}{key}", source=source)
   return dataclasses.replace(obj, **changes)
@@ -333,6 +342,7 @@ def config_hash(config: StudyConfig) -> str:
     "seed": config.seed,
     "backend": config.backend.value,
     "protocol": dataclasses.asdict(config.protocol),
+    "dynamic": dataclasses.asdict(config.dynamic),
   }
   return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
 
@@ -511,6 +521,7 @@ class UnitTask:
   seed: int
   backend: Backend
   protocol: ProtocolConfig
+  dynamic: DynamicConfig
   work_dir: str
   jobs: int
   progress: bool
@@ -543,6 +554,8 @@ def run_unit(task: UnitTask) -> UnitOutput:
     work = pathlib.Path(scratch.name)
   try:
     kwargs = {"backend": task.backend.value} if task.backend is not Backend.MUJOCO else {}
+    if "dynamic" in inspect.signature(evaluate).parameters:
+      kwargs["dynamic"] = task.dynamic
     table = evaluate(
       task.unit.object.source,
       young=task.unit.young,
@@ -620,6 +633,7 @@ def run(
   _check_runnable(config)
   check_output(layout.root, estimate_bytes(config, pending, sizes))
   _write_study_file(layout, config, study_hash)
+  (layout.root / UNITS_DIR).mkdir(exist_ok=True)  # its presence tells workers the filesystem is shared
   total = len(study_units)
   print(f"study {layout.root}: {total} units, {len(done)} finished before, {len(pending)} to run", file=stream)
   finished = [len(done)]
@@ -661,6 +675,7 @@ def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, pr
     seed=config.seed,
     backend=config.backend,
     protocol=config.protocol,
+    dynamic=config.dynamic,
     work_dir=str(layout.work_dir(unit)),
     jobs=jobs,
     progress=progress,
@@ -783,7 +798,7 @@ def _measured_rows(layout: StudyLayout) -> pd.DataFrame:
   for path in sorted((layout.root / UNITS_DIR).glob("*/partial/*/grasp_*.npz")):
     with np.load(path) as data:
       row = json.loads(str(data["__row__"]))
-    rows.append({"object": row["object"], "sim_time": row.get("sim_time"), "wall_time": row.get("wall_time"), "unit": path.parent.name, "grasp_id": row["grasp_id"]})
+    rows.append({"object": row["object"], "sim_time": row.get("sim_time"), "wall_time": row.get("wall_time"), "unit": path.parents[2].name, "grasp_id": row["grasp_id"]})
   frame = pd.DataFrame(rows, columns=["object", "sim_time", "wall_time", "unit", "grasp_id"])
   return frame.dropna(subset=["sim_time", "wall_time"])
 

@@ -82,7 +82,8 @@ def default_cache_dir() -> pathlib.Path:
 
 
 def cache_key(surface: trimesh.Trimesh, config: TetraConfig) -> str:
-  import pytetwild
+  # The mesher's version from its metadata: importing pytetwild would load VTK through pyvista.
+  from importlib.metadata import version
 
   digest = hashlib.sha256()
   # Rounded to 1 nm so a last-bit difference between platforms does not change the key.
@@ -91,7 +92,7 @@ def cache_key(surface: trimesh.Trimesh, config: TetraConfig) -> str:
   settings = {
     "edge_length": round(config.edge_length(surface), 12),
     "envelope": config.envelope,
-    "mesher": f"pytetwild-{pytetwild.__version__}",
+    "mesher": f"pytetwild-{version('pytetwild')}",
     "format": _CACHE_FORMAT,
   }
   digest.update(json.dumps(settings, sort_keys=True).encode())

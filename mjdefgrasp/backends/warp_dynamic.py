@@ -1,0 +1,433 @@
+"""MuJoCo Warp backend: the dynamic tests (linear, angular, reorientation), every direction of every
+grasp of one test as one batch of N × D worlds.
+
+Semantics are those of `mujoco_c.run_direction`, per world: the world starts from its grasp's
+`Fork`, the finger joints are frozen by the `*_finger_lock` joint equalities at the fork's finger
+positions (the finger motors keep their fork-time force; the lock carries the difference), the
+hand follows `discrete_target` of the test's trajectory, and the run ends when either finger has
+lost all contact for longer than `pickup.contact_loss_grace` (failure acceleration: the
+acceleration at the start of that stretch) or when the trajectory ends (the cap, timed out).
+
+Per-world conditions on the device:
+* Gravity off (linear, angular) and the platform out of play: a separate MuJoCo Warp model of a
+  copy of the MjModel with `opt.gravity = 0` and the platform's contype/conaffinity 0 (MuJoCo Warp
+  filters collision pairs when the model is put on the device, so the platform's pairs are gone
+  rather than masked). Every world of a direction batch runs under the same conditions, so one
+  model serves the batch; the C backend flips the same fields on its shared model.
+* The finger locks: MuJoCo Warp batches `eq_data` over worlds (leading axis indexed
+  `worldid % eq_data.shape[0]`), so the batch's model gets an (nworld, neq) eq_data with each
+  world's lock set to its own fork's finger positions: the same constraint rows as in C, not a
+  substitute PD.
+
+The trajectory's scalar profile (displacement or angle) is the same for every world at a given
+step; its discrete differences are tabulated on the host in float64 and the kernel only rotates
+or scales them per world (`warp_kernels.trajectory_kernel`).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time as wallclock
+
+import mujoco
+import numpy as np
+import warp as wp
+
+import mujoco_warp as mjw
+
+from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.backends import warp as warp_backend
+from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.dataset.schema import GraspStatus
+from mjdefgrasp.elasticity import warp_passive
+from mjdefgrasp.errors import InputError, SimulationError
+from mjdefgrasp.hand import control
+from mjdefgrasp.hand.control import hand_bodies
+from mjdefgrasp.hand.trajectory import jerk_profile, spin_profile
+from mjdefgrasp.metrics.deformation import max_deformation
+from mjdefgrasp.metrics.stress import stress_summary
+from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.protocol.directions import DIRECTIONS
+from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration
+from mjdefgrasp.scene.build import FLEX_NAME, Scene
+
+DirectionResult = mujoco_c.DirectionResult
+Fork = mujoco_c.Fork
+
+TESTS = frozenset({"pickup", "reorient", "linear", "angular"})
+_DYNAMIC = {"reorient": DynamicTest.REORIENT, "linear": DynamicTest.LINEAR, "angular": DynamicTest.ANGULAR}
+# As in mujoco_c.run_direction: an angle counts as reached within this [rad].
+_ANGLE_SLACK = 1e-9
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DirectionBatchReport:
+  """nworld: worlds of the one batch (grasps × directions); steps: steps run; sizes: buffer sizes
+  of the final run; reruns: overflow bitmasks of abandoned runs; wall_time [s]."""
+
+  nworld: int
+  steps: int
+  sizes: warp_backend.BufferSizes
+  reruns: tuple[int, ...]
+  wall_time: float
+
+
+def trajectory_table(test: DynamicTest, dynamic: DynamicConfig, timestep: float) -> tuple[np.ndarray, int]:
+  """(table (steps, TRAJ_COLUMNS) float64, steps): discrete_target's profile at τ_k = k h.
+
+  steps = ceil(duration / h) as in mujoco_c.run_direction.
+  """
+  h = float(timestep)
+  if test is DynamicTest.REORIENT:
+    cfg = dynamic.reorient
+    ramp_angle = 0.5 * cfg.angular_speed * cfg.spin_up_time
+    duration = cfg.spin_up_time + (cfg.angles[-1] - ramp_angle) / cfg.angular_speed + h
+    profile = lambda t: spin_profile(t, cfg.angular_speed, cfg.angles[-1], cfg.spin_up_time)[0]  # noqa: E731
+  else:
+    cfg = dynamic.linear if test is DynamicTest.LINEAR else dynamic.angular
+    duration = cfg.duration
+    profile = lambda t: jerk_profile(t, cfg.jerk, cfg.max_acceleration)[0]  # noqa: E731
+  steps = int(np.ceil(duration / h))
+  tau = np.arange(steps) * h
+  x_m, x, x_p = profile(tau - h), profile(tau), profile(tau + h)
+  back, ahead = x - x_m, x_p - x
+  table = np.zeros((steps, kernels.TRAJ_COLUMNS))
+  table[:, kernels.TRAJ_X] = x
+  table[:, kernels.TRAJ_V] = back / h
+  table[:, kernels.TRAJ_A] = (ahead - back) / h**2
+  table[:, kernels.TRAJ_COS] = np.cos(x)
+  table[:, kernels.TRAJ_SIN] = np.sin(x)
+  table[:, kernels.TRAJ_COS_HALF] = np.cos(0.5 * x)
+  table[:, kernels.TRAJ_SIN_HALF] = np.sin(0.5 * x)
+  vers = lambda d: 2.0 * np.sin(0.5 * d) ** 2  # noqa: E731  (1 − cos d without cancellation)
+  table[:, kernels.TRAJ_V_SIN] = np.sin(back) / h
+  table[:, kernels.TRAJ_V_VERS] = vers(back) / h
+  table[:, kernels.TRAJ_A_SIN] = (np.sin(ahead) - np.sin(back)) / h**2
+  table[:, kernels.TRAJ_A_VERS] = (vers(ahead) + vers(back)) / h**2
+  if test is DynamicTest.REORIENT:
+    # after step k the time is (k + 1) h; slots [first, last) are the angles reached then
+    theta_after = profile(tau + h)
+    reached = np.searchsorted(np.asarray(cfg.angles) - _ANGLE_SLACK, theta_after, side="right")
+    before = np.concatenate([[0], reached[:-1]])
+    table[:, kernels.TRAJ_REC_FIRST] = np.where(reached > before, before, 0)
+    table[:, kernels.TRAJ_REC_LAST] = np.where(reached > before, reached, 0)
+  return table, steps
+
+
+def _conditions_model(model: mujoco.MjModel, gm: mujoco_c.GraspModel, test: DynamicTest) -> mujoco.MjModel:
+  """A copy of the Warp model with the test's conditions (see the module docstring)."""
+  out = copy.copy(model)
+  if test is not DynamicTest.REORIENT:
+    out.opt.gravity[:] = 0.0
+  out.geom_contype[gm.platform_geom] = 0
+  out.geom_conaffinity[gm.platform_geom] = 0
+  return out
+
+
+class _DirectionBatch:
+  """One attempt of one test's batch (current Warp device)."""
+
+  def __init__(
+    self, wgm: warp_backend.WarpGraspModel, forks: list[Fork], directions: np.ndarray, test: DynamicTest,
+    dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
+  ):
+    gm = wgm.grasp
+    ids = gm.hand
+    self.wgm, self.test = wgm, test
+    n = self.nworld = len(forks) * len(directions)
+    grasp_of = np.repeat(np.arange(len(forks)), len(directions))
+    axis = np.tile(DIRECTIONS[directions], (len(forks), 1))
+    cmodel = _conditions_model(wgm.model, gm, test)
+    self.m = mjw.put_model(cmodel)
+    self.m.opt.warn_overflow = 0
+    if iterations is not None:
+      self.m.opt.iterations = int(iterations)
+    if tolerance is not None:
+      self.m.opt.tolerance.fill_(float(tolerance))
+    warp_passive.install_warp_passive(self.m, cmodel, gm.material, flex_name=FLEX_NAME)
+    # per-world finger locks: eq_data batched over worlds
+    eq_data = np.tile(cmodel.eq_data[None], (n, 1, 1))
+    finger_q = np.array([f.finger_positions for f in forks])[grasp_of]
+    for lock, adr, k in zip(ids.finger_locks, ids.finger_qpos, range(2)):
+      eq_data[:, lock, 0] = finger_q[:, k] - cmodel.qpos0[adr]
+    self.m.eq_data = wp.array(eq_data.astype(np.float32), dtype=self.m.eq_data.dtype)
+
+    self.d = warp_backend.put_batch(cmodel, wgm.settled, n, sizes)
+    host = mujoco.MjData(gm.model)
+    states = {name: [] for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")}
+    times = []
+    for f in forks:
+      mujoco.mj_setState(gm.model, host, f.state, mujoco_c._STATE)
+      for name in states:
+        states[name].append(getattr(host, name).copy())
+      times.append(host.time)
+    for name, rows in states.items():
+      if getattr(self.d, name).shape[1]:
+        getattr(self.d, name).assign(np.asarray(rows)[grasp_of].astype(np.float32))
+    self.d.time.assign(np.asarray(times)[grasp_of].astype(np.float32))
+    eq_active = np.zeros((n, cmodel.neq), dtype=bool)
+    eq_active[:, ids.finger_locks] = True
+    self.d.eq_active.assign(eq_active)
+
+    vec = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.vec3)  # noqa: E731
+    poses = np.array([f.hand_pose for f in forks])[grasp_of]
+    pivots = np.array([f.fingertip_midpoint if test is DynamicTest.ANGULAR else f.object_com for f in forks])[grasp_of]
+    self.pose0_pos, self.pose0_quat = vec(poses[:, :3]), wp.array(poses[:, 3:].astype(np.float32), dtype=wp.vec4)
+    self.axis, self.pivot = vec(axis), vec(pivots)
+    self.motion = kernels.MOTION_TRANSLATE if test is DynamicTest.LINEAR else kernels.MOTION_ROTATE
+    self.timestep = float(cmodel.opt.timestep)
+    table, self.max_steps = trajectory_table(test, dynamic, self.timestep)
+    self.table = wp.array(table.astype(np.float32), dtype=float)
+    self.slots = len(dynamic.reorient.angles)
+    self.grace = float(gm.protocol.pickup.contact_loss_grace)
+    self.target = dict(
+      pos=vec(np.zeros((n, 3))), quat=wp.zeros(n, dtype=wp.vec4), linvel=vec(np.zeros((n, 3))),
+      angvel=vec(np.zeros((n, 3))), linacc=vec(np.zeros((n, 3))), angacc=vec(np.zeros((n, 3))),
+    )
+    gains = control.HandGains()
+    self.gains = (
+      gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
+      gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,
+    )
+    bodies = hand_bodies(ids)
+    self.ids = ids
+    self.bodies = wp.array(bodies.astype(np.int32), dtype=int)
+    self.body_mass = wp.array(cmodel.body_mass[bodies].astype(np.float32), dtype=float)
+    self.body_inertia = wp.array(cmodel.body_inertia[bodies].astype(np.float32), dtype=wp.vec3)
+    self.hand_actuators = wp.array(ids.hand_actuators.astype(np.int32), dtype=int)
+    self.finger_geoms = wp.array(ids.finger_geoms.astype(np.int32), dtype=int)
+    self.vert_start = int(cmodel.flex_vertadr[gm.flex_id])
+    self.nvert = int(cmodel.flex_vertnum[gm.flex_id])
+    self.step_counter = wp.zeros(1, dtype=int)
+    self.contacts = dict(
+      force=wp.zeros((n, 2), dtype=float), count=wp.zeros((n, 2), dtype=int),
+      point_sum=wp.zeros((n, 2), dtype=wp.vec3), on_platform=wp.zeros(n, dtype=int),
+    )
+    self.done = wp.zeros(n, dtype=int)
+    self.diverged = wp.zeros(n, dtype=int)
+    self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
+    self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
+    self.end_step = wp.zeros(n, dtype=int)
+    self.nodes = wp.array(np.full((n, self.slots, self.nvert, 3), np.nan, dtype=np.float32), dtype=wp.vec3)
+    self.steps = 0
+
+  def _step(self) -> None:
+    m, d, t, c = self.m, self.d, self.target, self.contacts
+    mjw.kinematics(m, d)
+    wp.launch(
+      kernels.trajectory_kernel, dim=self.nworld,
+      inputs=[self.motion, self.table, self.step_counter, self.pose0_pos, self.pose0_quat, self.axis, self.pivot],
+      outputs=[t["pos"], t["quat"], t["linvel"], t["angvel"], t["linacc"], t["angacc"]],
+    )
+    kp_lin, kd_lin, kp_ang, kd_ang = self.gains
+    wp.launch(
+      kernels.hand_control_kernel, dim=self.nworld,
+      inputs=[
+        d.qpos, d.qvel, d.xipos, d.ximat, self.ids.free_qpos, self.ids.free_dof, self.bodies, self.body_mass,
+        self.body_inertia, kp_lin, kd_lin, kp_ang, kd_ang, t["pos"], t["quat"], t["linvel"], t["angvel"],
+        t["linacc"], t["angacc"], self.hand_actuators,
+      ],
+      outputs=[d.ctrl],
+    )
+    mjw.step(m, d)
+    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
+    wp.launch(
+      kernels.finger_contacts_kernel, dim=d.naconmax,
+      inputs=[
+        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
+        d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
+        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.wgm.grasp.flex_id,
+        self.wgm.grasp.platform_geom,
+      ],
+      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
+    )
+    wp.launch(
+      kernels.direction_events_kernel, dim=self.nworld,
+      inputs=[self.step_counter, self.timestep, self.grace, d.qpos, d.qvel, c["count"]],
+      outputs=[self.done, self.diverged, self.lost_since, self.loss_time, self.end_step],
+    )
+    if self.test is DynamicTest.REORIENT:
+      wp.launch(
+        kernels.record_nodes_kernel, dim=(self.nworld, self.nvert),
+        inputs=[self.table, self.step_counter, self.done, d.flexvert_xpos, self.vert_start], outputs=[self.nodes],
+      )
+      wp.launch(
+        kernels.finish_recording_kernel, dim=self.nworld,
+        inputs=[self.table, self.step_counter, self.slots, self.done], outputs=[self.end_step],
+      )
+    wp.launch(kernels.tick_kernel, dim=1, inputs=[self.step_counter])
+
+  def run(self, *, chunk_steps: int, capture_graph: bool) -> int:
+    mjw.forward(self.m, self.d)
+    graph = None
+    while self.steps < self.max_steps:
+      chunk = min(chunk_steps, self.max_steps - self.steps)
+      if graph is not None and chunk == chunk_steps:
+        wp.capture_launch(graph)
+      elif capture_graph and self.steps > 0 and chunk == chunk_steps:
+        with wp.ScopedCapture() as capture:
+          for _ in range(chunk):
+            self._step()
+        graph = capture.graph
+        wp.capture_launch(graph)
+      else:
+        for _ in range(chunk):
+          self._step()
+      self.steps += chunk
+      overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+      if overflow & warp_backend.BUFFER_OVERFLOWS:
+        return overflow
+      if np.all(self.done.numpy() != 0):
+        break
+    return int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+
+
+def run_direction_batch(
+  scene: Scene | warp_backend.WarpGraspModel,
+  forks: list[Fork],
+  test: DynamicTest,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  directions: np.ndarray | None = None,
+  sizes: warp_backend.BufferSizes | None = None,
+  chunk_steps: int = 50,
+  capture_graph: bool | None = None,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+) -> tuple[list[dict[int, DirectionResult]], DirectionBatchReport]:
+  """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
+
+  Returns, per fork, {direction: DirectionResult} (mujoco_c.run_direction's result per world),
+  and the batch report. directions: indices into DIRECTIONS (default: all 16); iterations,
+  tolerance: as in warp.simulate_pickup_batch.
+  """
+  if not forks:
+    raise InputError("run_direction_batch needs at least one fork")
+  directions = np.arange(len(DIRECTIONS)) if directions is None else np.asarray(directions, dtype=int)
+  if directions.ndim != 1 or len(directions) == 0 or np.any((directions < 0) | (directions >= len(DIRECTIONS))):
+    raise InputError(f"directions must be indices in [0, {len(DIRECTIONS)}), got {directions}")
+  if iterations is not None and iterations < 1:
+    raise InputError(f"solver iterations must be >= 1, got {iterations}")
+  device = warp_backend.resolve_device(device)
+  wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
+  sizes = sizes or warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  started = wallclock.perf_counter()
+  reruns = []
+  for _ in range(warp_backend.MAX_RERUNS + 1):
+    with wp.ScopedDevice(device):
+      batch = _DirectionBatch(wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance)
+      overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
+    if not overflow & warp_backend.BUFFER_OVERFLOWS:
+      break
+    reruns.append(int(overflow))
+    sizes = sizes.grown(int(overflow), current_nnz=batch.d.njmax_nnz)
+    del batch
+  else:
+    raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) in the {test.value} batch")
+  wall = wallclock.perf_counter() - started
+  results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
+  report = DirectionBatchReport(nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall)
+  return results, report
+
+
+def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dynamic, wall) -> list[dict[int, DirectionResult]]:
+  gm = wgm.grasp
+  loss = batch.loss_time.numpy().astype(np.float64)
+  diverged = batch.diverged.numpy()
+  end_step = batch.end_step.numpy()
+  nodes = batch.nodes.numpy().astype(np.float64) if test is DynamicTest.REORIENT else None
+  share = wall / batch.nworld
+  out = []
+  for g in range(len(forks)):
+    runs = {}
+    for j, k in enumerate(directions):
+      w = g * len(directions) + j
+      result = DirectionResult(test=test, direction=int(k))
+      steps = int(end_step[w]) if end_step[w] else batch.steps
+      result.sim_time = steps * batch.timestep
+      result.wall_time = share
+      if diverged[w]:
+        result.failure_reason = "non-finite state (NaN or inf)"
+      if test is DynamicTest.REORIENT:
+        slots = nodes[w]
+        result.positions = slots - gm.offset
+        result.stresses = np.full((batch.slots, gm.reference.num_elements), np.nan)
+        result.deformation = np.full(batch.slots, np.nan)
+        for s in range(batch.slots):
+          if np.all(np.isfinite(slots[s])):
+            result.stresses[s] = stress_summary(gm.material, gm.reference, slots[s]).von_mises
+            result.deformation[s] = max_deformation(gm.pre_contact_positions, slots[s])
+        if not diverged[w] and np.isfinite(loss[w]):
+          result.failure_reason = "the object slipped out during reorientation"
+      elif not diverged[w]:
+        cfg = dynamic.linear if test is DynamicTest.LINEAR else dynamic.angular
+        result.failure_acceleration, result.timed_out = failure_acceleration(float(loss[w]), cfg)
+      runs[int(k)] = result
+    out.append(runs)
+  return out
+
+
+def run_battery_batch(
+  scene: Scene | warp_backend.WarpGraspModel,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  tests: set[str] | frozenset[str] = TESTS,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  directions: np.ndarray | None = None,
+  chunk_steps: int = 50,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+) -> tuple[list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]]]:
+  """Squeeze + pickup of N poses (one batch of N worlds), then each dynamic test as one batch of
+  N × 16 worlds from the grasps' forks.
+
+  Returns (PickupResult per pose, {(grasp index, test name): {direction: DirectionResult}}); a
+  (grasp, test) key exists only where the grasp's fork for that test exists (mujoco_c.run_grasp's
+  fork is not None), which is what api._dynamic_outcome's `pickup_ok` is.
+
+  The pickup always runs its full hold (its metrics are filled even without "pickup" in tests);
+  the acceleration fork is captured on the device during that hold. The reorientation fork (the
+  squeeze raised to F_slip from the F_p-converged state, then its own lift) is not batched yet: it
+  comes from the MuJoCo C backend (mujoco_c.run_grasp(reorient_fork=True)) for each grasp whose
+  Warp pickup is OK; its 16 directions then run on Warp like the others.
+  directions: a subset of direction indices (tests); iterations, tolerance: as in
+  warp.simulate_pickup_batch.
+  """
+  tests = frozenset(tests)
+  if not tests or not tests <= TESTS:
+    raise InputError(f"tests must be a non-empty subset of {sorted(TESTS)}, got {sorted(tests)}")
+  dynamic_tests = [t for t in ("linear", "angular", "reorient") if t in tests]
+  if dynamic_tests and protocol.pickup.success_rule is PickupSuccessRule.REFERENCE_STEPS:
+    raise InputError("dynamic tests on the warp backend need the paper's hold rule (the reference rule ends a world before its fork)")
+  device = warp_backend.resolve_device(device)
+  wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
+  acceleration = [t for t in dynamic_tests if t != "reorient"]
+  outcome = warp_backend.simulate_pickup_batch(
+    wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
+    fork_delay=dynamic.fork_delay if acceleration else None,
+  )
+  results = outcome.results
+  forks: dict[str, list[Fork | None]] = {t: outcome.forks for t in acceleration}
+  if "reorient" in tests:
+    forks["reorient"] = [
+      mujoco_c.run_grasp(wgm.grasp, pose, pickup=False, reorient_fork=True, dynamic=dynamic)[2]
+      if result.status is GraspStatus.OK else None
+      for pose, result in zip(np.asarray(poses_mesh, dtype=np.float64), results)
+    ]
+  runs: dict[tuple[int, str], dict[int, DirectionResult]] = {}
+  for name in dynamic_tests:
+    grasps = [i for i, f in enumerate(forks[name]) if f is not None]
+    if not grasps:
+      continue
+    per_grasp, _ = run_direction_batch(
+      wgm, [forks[name][i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
+      directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
+    )
+    for i, result in zip(grasps, per_grasp):
+      runs[(i, name)] = result
+  return results, runs

@@ -1,0 +1,45 @@
+"""--backend / --device resolution and the Warp path through evaluate (Warp's CPU device)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjdefgrasp import InputError
+from mjdefgrasp.api import Test, evaluate, resolve_backend
+from mjdefgrasp.backends import warp as warp_backend
+from mjdefgrasp.cli.main import main
+from mjdefgrasp.grasps.pose import GraspSet
+from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig
+
+
+def test_backend_resolution():
+  assert resolve_backend("mujoco", (Test.PICKUP,)) == "mujoco"
+  assert resolve_backend("warp", (Test.PICKUP,)) == "warp"
+  expected = "warp" if warp_backend.cuda_available() else "mujoco"
+  assert resolve_backend("auto", (Test.PICKUP,)) == expected
+  assert resolve_backend("auto", tuple(Test)) == "mujoco"
+  with pytest.raises(InputError, match="unknown backend"):
+    resolve_backend("bullet", (Test.PICKUP,))
+
+
+def test_cuda_device_without_gpu_is_a_clear_error(capsys):
+  if warp_backend.cuda_available():
+    pytest.skip("this machine has a CUDA device")
+  code = main(["eval", "prism", "--backend", "warp", "--device", "cuda", "--tests", "pickup", "--grasps", "1", "--quiet"])
+  err = capsys.readouterr().err.strip().splitlines()
+  assert code == 2 and len(err) == 1
+
+
+def test_warp_backend_through_evaluate_matches_mujoco_c(tmp_path):
+  pose = np.r_[0.0, 0.0, 0.106, 0.0, 0.70710678, 0.70710678, 0.0]
+  beside = pose + np.r_[0.0, 0.15, 0, 0, 0, 0, 0]
+  # a coarse prism (~50 nodes) keeps Warp's CPU device fast enough for CI
+  kwargs = dict(grasps=GraspSet(poses=np.stack([pose, beside])), tests="pickup", jobs=1, progress=False, element_size=0.03,
+                protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
+  c = evaluate("prism", out=tmp_path / "c", backend="mujoco", **kwargs)
+  w = evaluate("prism", out=tmp_path / "w", backend="warp", device="cpu", **kwargs)
+  assert list(c.status) == list(w.status) == ["ok", "no_contact"]
+  assert c.pickup_success[0] == w.pickup_success[0] == 1.0
+  for column in ("gripper_sep", "pure_dist", "num_contacts"):
+    assert w[column][0] == pytest.approx(c[column][0], rel=0.1), column

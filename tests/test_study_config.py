@@ -1,0 +1,194 @@
+"""Study configuration, planning and the checks that run before any simulation (no physics)."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import pathlib
+import re
+
+import pytest
+
+from mjdefgrasp import InputError
+from mjdefgrasp.cli import study_commands
+from mjdefgrasp.dataset import study
+from mjdefgrasp.mesh.primitives import PRIMITIVES
+from mjdefgrasp.protocol.config import ForceRule, ProtocolConfig
+
+SMALL = """
+objects = ["prism", "spheroid"]
+moduli = [2e5, 2e6]
+grasps = 2
+tests = ["pickup"]
+out = "results"
+
+[material]
+friction = 0.5
+
+[protocol]
+pickup.hold_time = 0.2
+squeeze.force_rule = "reference"
+
+[dynamic]
+fork_delay = 0.1
+"""
+
+
+def _write(tmp_path: pathlib.Path, text: str = SMALL) -> pathlib.Path:
+  path = tmp_path / "study.toml"
+  path.write_text(text)
+  return path
+
+
+def test_toml_study_with_protocol_overrides(tmp_path):
+  config = study.load_config(_write(tmp_path))
+  assert [o.name for o in config.objects] == ["prism", "spheroid"]
+  assert config.moduli == (2e5, 2e6)
+  assert config.material.friction == 0.5 and config.material.poisson == 0.3
+  assert config.protocol.pickup.hold_time == 0.2
+  assert config.protocol.pickup.platform_speed == ProtocolConfig().pickup.platform_speed
+  assert config.protocol.squeeze.force_rule is ForceRule.REFERENCE
+  assert config.dynamic.fork_delay == 0.1
+  assert config.out == tmp_path.resolve() / "results"  # relative to the study file
+  assert [u.name for u in study.units(config)] == ["prism_E2e5", "prism_E2e6", "spheroid_E2e5", "spheroid_E2e6"]
+
+
+def test_command_line_overrides(tmp_path):
+  config = study.load_config(_write(tmp_path), overrides=["grasps=5", "protocol.pickup.hold_time=0.5", "moduli=[2e4]"])
+  assert config.grasps == 5 and config.protocol.pickup.hold_time == 0.5 and config.moduli == (2e4,)
+
+
+@pytest.mark.parametrize(
+  "override, message",
+  [
+    ("colour=1", "unknown key 'colour'"),
+    ("protocol.pickup.hold_tme=1", "unknown setting protocol.pickup.hold_tme"),
+    ("protocol.pickup.hold_time='long'", "protocol.pickup.hold_time cannot be"),
+    ("protocol.squeeze.force_rule='magic'", "protocol.squeeze.force_rule must be one of"),
+    ("material.young=1e5", "not material.young"),
+    ("backend='cuda'", "unknown backend 'cuda'"),
+  ],
+)
+def test_bad_settings_are_named(tmp_path, override, message):
+  with pytest.raises(InputError, match=re.escape(message)):
+    study.load_config(_write(tmp_path), overrides=[override])
+
+
+def test_bad_lists(tmp_path):
+  with pytest.raises(InputError, match="unknown test 'shake'"):
+    study.load_config(_write(tmp_path), overrides=['tests=["shake"]'])
+  with pytest.raises(InputError, match="listed twice"):
+    study.load_config(_write(tmp_path), overrides=["moduli=[2e5, 2e5]"])
+  with pytest.raises(InputError, match="share the name"):
+    study.load_config(_write(tmp_path), overrides=['objects=["prism", "prism"]'])
+  with pytest.raises(InputError, match="Young's modulus must be > 0"):
+    study.load_config(_write(tmp_path), overrides=["moduli=[-1.0]"])
+
+
+def test_paper_preset():
+  config = study.load_config(preset="paper")
+  assert tuple(o.name for o in config.objects) == tuple(PRIMITIVES)
+  assert config.moduli == (2e4, 2e5, 2e6, 2e9)
+  assert config.grasps == 50
+  assert config.tests == ("pickup", "reorient", "linear", "angular")
+  assert config.protocol == ProtocolConfig()
+  assert len(study.units(config)) == 36
+  with pytest.raises(InputError, match="unknown preset"):
+    study.load_config(preset="nope")
+
+
+def test_config_hash_ignores_the_unit_lists_but_not_the_physics(tmp_path):
+  config = study.load_config(_write(tmp_path))
+  extended = dataclasses.replace(config, moduli=(2e5, 2e6, 2e9), jobs=7, out=tmp_path / "elsewhere")
+  assert study.config_hash(extended) == study.config_hash(config)
+  slower = dataclasses.replace(config, protocol=ProtocolConfig())
+  assert study.config_hash(slower) != study.config_hash(config)
+
+
+@pytest.mark.parametrize("units, grasps, cores", [(36, 50, 16), (4, 1, 2), (4, 2, 2), (3, 1, 16), (1, 1, 1), (10, 3, 64)])
+def test_parallelism_never_oversubscribes(units, grasps, cores):
+  at_once, jobs = study.parallelism(units, grasps, cores)
+  assert 1 <= at_once <= units
+  assert at_once * jobs <= max(cores, 1)
+  # cores stay busy: either every unit runs at once, or the running units' grasps cover the cores
+  assert at_once == units or at_once * jobs >= cores - grasps or at_once * grasps >= cores - grasps
+
+
+def test_parallelism_policy():
+  assert study.parallelism(36, 50, 16) == (1, 16)  # the paper: one unit at a time, all cores on its grasps
+  assert study.parallelism(4, 1, 2) == (2, 1)  # one grasp per unit: two units at once
+
+
+def _no_simulation(monkeypatch):
+  calls = collections.Counter()
+
+  def forbidden(task):
+    calls["run_unit"] += 1
+    raise AssertionError("a unit ran")
+
+  monkeypatch.setattr(study, "run_unit", forbidden)
+  return calls
+
+
+def test_dry_run_lists_units_and_cost_and_writes_nothing(tmp_path, monkeypatch, capsys):
+  calls = _no_simulation(monkeypatch)
+  config = study.load_config(_write(tmp_path))
+  report = study.run(config, dry_run=True)
+  text = capsys.readouterr().err
+  assert "4 units" in text and "estimate:" in text and "core-seconds" in text
+  for name in ("prism_E2e5", "prism_E2e6", "spheroid_E2e5", "spheroid_E2e6"):
+    assert name in text
+  assert report.ran == () and not calls
+  assert not config.out.exists()
+
+
+def test_cost_estimate_scales_with_grasps_and_mesh(tmp_path):
+  config = study.load_config(_write(tmp_path))
+  layout = study.StudyLayout(config.out)
+  sizes = {"prism": (382, 1460), "spheroid": (822, 2739)}
+  pending = study.units(config)
+  cost = study.estimate_cost(config, layout, pending, sizes)
+  more = study.estimate_cost(dataclasses.replace(config, grasps=4), layout, pending, sizes)
+  assert more.core_seconds == pytest.approx(2 * cost.core_seconds)
+  assert cost.per_unit["spheroid_E2e5"] / cost.per_unit["prism_E2e5"] == pytest.approx(2739 / 1460)
+  pickup = config.protocol.pickup
+  expected = 2 * (study.SQUEEZE_SIM_SECONDS + pickup.lowering_time + pickup.hold_time) * study.DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT * 1460
+  assert cost.per_unit["prism_E2e5"] == pytest.approx(expected)
+
+
+def test_unwritable_output_fails_before_any_simulation(tmp_path, monkeypatch):
+  calls = _no_simulation(monkeypatch)
+  blocker = tmp_path / "a-file"
+  blocker.write_text("not a directory")
+  config = dataclasses.replace(study.load_config(_write(tmp_path)), out=blocker / "study")
+  with pytest.raises(InputError, match="output directory is not writable"):
+    study.run(config)
+  assert not calls
+
+
+def test_disk_full_fails_before_any_simulation(tmp_path, monkeypatch):
+  calls = _no_simulation(monkeypatch)
+  config = study.load_config(_write(tmp_path))
+  usage = collections.namedtuple("usage", "total used free")
+  monkeypatch.setattr(study.shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 10**6, 10**6))
+  with pytest.raises(InputError, match=r"needs about .* GB and only 0\.00 GB are free"):
+    study.run(config)
+  assert not calls
+
+
+def test_cli_reports_errors_in_one_line(tmp_path, capsys):
+  assert study_commands.main(["study", str(tmp_path / "missing.toml")]) == 2
+  err = capsys.readouterr().err.strip()
+  assert err.startswith("mjdefgrasp: error:") and "no such study file" in err and "\n" not in err
+  assert study_commands.main(["import-defgraspsim", str(tmp_path)]) == 2
+  assert "no DefGraspSim result files" in capsys.readouterr().err
+
+
+def test_a_different_configuration_in_the_same_root_is_refused(tmp_path, monkeypatch):
+  _no_simulation(monkeypatch)
+  config = study.load_config(_write(tmp_path))
+  config.out.mkdir()
+  study._write_study_file(study.StudyLayout(config.out), config, study.config_hash(config))
+  changed = dataclasses.replace(config, protocol=ProtocolConfig())
+  with pytest.raises(InputError, match="different configuration"):
+    study.run(changed)

@@ -1,0 +1,73 @@
+"""A study killed with SIGKILL after its first unit resumes to exactly an uninterrupted run's dataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mjdefgrasp.dataset import study
+
+from _study_small import UNITS, assert_same_dataset, dataset, write_study
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+KILL_TIMEOUT = 300.0  # [s] the first unit must be published by then
+POLL = 0.1  # [s]
+
+
+def _start(config: pathlib.Path) -> subprocess.Popen:
+  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+  return subprocess.Popen(
+    [sys.executable, "-m", "mjdefgrasp.cli.study_commands", "study", str(config), "--quiet", "--jobs", "2"],
+    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+  )
+
+
+def _run(config: pathlib.Path) -> str:
+  process = _start(config)
+  output, _ = process.communicate(timeout=KILL_TIMEOUT)
+  assert process.returncode == 0, output.decode()
+  return output.decode()
+
+
+@pytest.mark.slow
+def test_killed_study_resumes_to_the_uninterrupted_dataset(tmp_path):
+  killed_cfg = write_study(tmp_path / "killed", "study")
+  root = killed_cfg.parent / "study"
+  process = _start(killed_cfg)
+  deadline = time.monotonic() + KILL_TIMEOUT
+  try:
+    while not list((root / study.MANIFEST_DIR).glob("*.json")):
+      assert process.poll() is None, process.stdout.read().decode()
+      assert time.monotonic() < deadline, "no unit finished in time"
+      time.sleep(POLL)
+  finally:
+    os.killpg(process.pid, signal.SIGKILL)  # the study and its worker processes, mid-run
+    process.wait()
+  finished_before = {p.stem for p in (root / study.MANIFEST_DIR).glob("*.json")}
+  assert 1 <= len(finished_before) < len(UNITS)
+
+  output = _run(killed_cfg)
+  assert f"{len(finished_before)} finished before, {len(UNITS) - len(finished_before)} to run" in output
+  entries = {p.stem: json.loads(p.read_text()) for p in (root / study.MANIFEST_DIR).glob("*.json")}
+  assert sorted(entries) == sorted(UNITS)
+  resumed = dataset(root)
+  table = resumed[0]
+  # every unit exactly once: one row per (object, E, grasp), and one partition file per unit
+  assert len(table) == len(UNITS) and not table.duplicated(["object", "young", "grasp_id"]).any()
+  assert len(list((root / study.TABLE_DIR).rglob("*.parquet"))) == len(UNITS)
+  assert not list(root.rglob("*.tmp"))
+  assert (table.status == "ok").any()  # the short protocol still squeezes and lifts
+
+  # a third run has nothing left to do
+  assert "4 finished before, 0 to run" in _run(killed_cfg)
+
+  clean_cfg = write_study(tmp_path / "clean", "study")
+  _run(clean_cfg)
+  assert_same_dataset(resumed, dataset(clean_cfg.parent / "study"))

@@ -26,6 +26,7 @@ def centred_runs(tmp_path_factory):
     "prism",
     young=PAPER_MODULI,
     grasps=GraspSet(poses=CENTRED[None]),
+    tests="pickup",
     out=tmp_path_factory.mktemp("centred"),
     jobs=2,
     progress=False,
@@ -61,7 +62,7 @@ def test_metrics_follow_stiffness(centred_runs):
 
 def test_results_directory(tmp_path):
   table = evaluate(
-    "prism", grasps=GraspSet(poses=np.stack([CENTRED, BESIDE])), out=tmp_path, jobs=1, progress=False,
+    "prism", grasps=GraspSet(poses=np.stack([CENTRED, BESIDE])), out=tmp_path, jobs=1, progress=False, tests="pickup",
     protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)),
   )
   assert list(table.columns) == list(TABLE_COLUMNS)
@@ -81,7 +82,7 @@ def test_results_directory(tmp_path):
 
 def test_grasp_beside_the_object_is_no_contact(tmp_path):
   table = evaluate(
-    "prism", grasps=GraspSet(poses=BESIDE[None]), out=tmp_path, jobs=1, progress=False,
+    "prism", grasps=GraspSet(poses=BESIDE[None]), out=tmp_path, jobs=1, progress=False, tests="pickup",
     protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)),
   )
   row = table.iloc[0]
@@ -90,7 +91,7 @@ def test_grasp_beside_the_object_is_no_contact(tmp_path):
 
 
 def test_same_seed_same_results(tmp_path):
-  kwargs = dict(grasps=2, seed=7, jobs=1, progress=False, protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
+  kwargs = dict(grasps=2, seed=7, jobs=1, progress=False, tests="pickup", protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
   a = evaluate("prism", out=tmp_path / "a", **kwargs)
   b = evaluate("prism", out=tmp_path / "b", **kwargs)
   columns = [c for c in TABLE_COLUMNS if c != "wall_time"]
@@ -100,7 +101,7 @@ def test_same_seed_same_results(tmp_path):
 
 
 def test_interrupted_run_resumes_without_redoing_finished_grasps(tmp_path):
-  kwargs = dict(grasps=GraspSet(poses=np.stack([BESIDE, BESIDE + [0.01, 0, 0, 0, 0, 0, 0]])), jobs=1, progress=False,
+  kwargs = dict(grasps=GraspSet(poses=np.stack([BESIDE, BESIDE + [0.01, 0, 0, 0, 0, 0, 0]])), jobs=1, progress=False, tests="pickup",
                 protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
   evaluate("prism", out=tmp_path, **kwargs)
   stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "partial").rglob("grasp_*.npz")}

@@ -8,7 +8,6 @@ import re
 import time
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from mjdefgrasp.api import evaluate

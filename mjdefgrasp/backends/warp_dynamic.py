@@ -324,7 +324,6 @@ def run_direction_batch(
       break
     reruns.append(int(overflow))
     sizes = sizes.grown(int(overflow), current_nnz=batch.d.njmax_nnz)
-    del batch
   else:
     raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) in the {test.value} batch")
   wall = wallclock.perf_counter() - started

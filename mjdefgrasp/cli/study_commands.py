@@ -66,20 +66,10 @@ def run_import(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-  """Stand-alone entry (``python -m mjdefgrasp.cli.study_commands study ...``) until cli.main has them."""
-  parser = argparse.ArgumentParser(prog="mjdefgrasp", description=__doc__)
-  sub = parser.add_subparsers(dest="command", required=True)
-  add_study_arguments(sub.add_parser("study", help="run a study of objects x moduli x tests"))
-  add_import_arguments(sub.add_parser("import-defgraspsim", help="convert DefGraspSim result files into our table"))
-  args = parser.parse_args(argv)
-  try:
-    return run_study(args) if args.command == "study" else run_import(args)
-  except InputError as exc:
-    print(f"mjdefgrasp: error: {exc}", file=sys.stderr)
-    return InputError.exit_code
-  except KeyboardInterrupt:
-    print("mjdefgrasp: interrupted", file=sys.stderr)
-    return 130
+  """``python -m mjdefgrasp.cli.study_commands study ...``: the same as ``mjdefgrasp study ...``."""
+  from mjdefgrasp.cli.main import main as mjdefgrasp_main
+
+  return mjdefgrasp_main(argv)
 
 
 if __name__ == "__main__":

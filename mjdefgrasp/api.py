@@ -248,6 +248,7 @@ def evaluate(
     "dynamic": dataclasses.asdict(dynamic),
     "scene": dataclasses.asdict(scene_config),
     "seed": seed,
+    "backend": backend,
     "poses": hashlib.sha256(np.ascontiguousarray(grasp_set.poses).tobytes()).hexdigest(),
     "mesh": hashlib.sha256(np.ascontiguousarray(obj.tet.nodes).tobytes()).hexdigest(),
   }

@@ -57,7 +57,7 @@ def run_import(args) -> int:
   out = pathlib.Path(args.out)
   try:
     out.parent.mkdir(parents=True, exist_ok=True)
-    study._atomic(out, lambda p: table.to_parquet(p, index=False))
+    study.atomic_write(out, lambda p: table.to_parquet(p, index=False))
   except OSError as exc:
     raise InputError(f"{out}: cannot write ({exc.strerror or exc})") from None
   units = table.groupby(["object", "young"]).ngroups

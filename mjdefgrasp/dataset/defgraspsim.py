@@ -17,7 +17,6 @@ controllability); columns it cannot know (pose, status detail, timing) stay NaN 
 
 from __future__ import annotations
 
-import os
 import pathlib
 import re
 
@@ -25,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import schema
+from mjdefgrasp.dataset.store import atomic_write
 from mjdefgrasp.errors import InputError
 
 NUM_DIRECTIONS = 16  # D: the regular directions of PROTOCOL.md
@@ -172,7 +172,7 @@ def write_unit(
           else:
             group.create_dataset(column, data=values)
 
-    _atomic(path, write)
+    atomic_write(path, write)
     written.append(path)
   return written
 
@@ -296,11 +296,3 @@ def _derive_rows(data: dict, *, mode: str, object_name: str, young: float, densi
   return rows
 
 
-def _atomic(path: pathlib.Path, write) -> None:
-  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-  try:
-    write(tmp)
-    os.replace(tmp, path)
-  finally:
-    if tmp.exists():
-      tmp.unlink()

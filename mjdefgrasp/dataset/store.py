@@ -91,8 +91,8 @@ class ResultStore:
       else:
         table[column] = pd.to_numeric(table[column], errors="coerce").astype(np.float64)
     table = table[list(TABLE_COLUMNS)].sort_values(["object", "young", "grasp_id"], kind="stable").reset_index(drop=True)
-    _atomic(self.root / "results.parquet", lambda p: table.to_parquet(p, index=False))
-    _atomic(self.root / "run.json", lambda p: p.write_text(json.dumps(run_info, indent=2, default=_json_default)))
+    atomic_write(self.root / "results.parquet", lambda p: table.to_parquet(p, index=False))
+    atomic_write(self.root / "run.json", lambda p: p.write_text(json.dumps(run_info, indent=2, default=_json_default)))
     return table
 
 
@@ -128,13 +128,18 @@ def _write_h5(path: pathlib.Path, rows: list[dict], arrays: list[dict[str, np.nd
         if data is not None:
           f.create_dataset(name, data=data, compression="gzip", compression_opts=4)
 
-  _atomic(path, write)
+  atomic_write(path, write)
 
 
-def _atomic(path: pathlib.Path, write) -> None:
+def atomic_write(path: pathlib.Path, write) -> None:
+  """Calls write(tmp) then renames tmp onto path, so readers never see a partial file."""
   tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-  write(tmp)
-  os.replace(tmp, path)
+  try:
+    write(tmp)
+    os.replace(tmp, path)
+  finally:
+    if tmp.exists():
+      tmp.unlink()
 
 
 def _json_default(value):

@@ -43,6 +43,7 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import defgraspsim
+from mjdefgrasp.dataset.store import atomic_write
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
 from mjdefgrasp.protocol.config import ProtocolConfig
@@ -504,7 +505,7 @@ def _write_study_file(layout: StudyLayout, config: StudyConfig, study_hash: str)
     if previous is not None and previous != study_hash:
       raise InputError(f"{layout.root} holds a study of a different configuration; choose another out or delete it")
   info = {"hash": study_hash, "config": dataclasses.asdict(config), "versions": _versions(), "command": sys.argv}
-  _atomic(path, lambda p: p.write_text(json.dumps(info, indent=2, default=_plain)))
+  atomic_write(path, lambda p: p.write_text(json.dumps(info, indent=2, default=_plain)))
 
 
 # -- execution ------------------------------------------------------------------------------
@@ -656,7 +657,7 @@ def run(
     else:
       _run_local(config, layout, pending, count, progress, publish_output)
   table = read_table(layout.root)
-  _atomic(layout.root / RESULTS_FILE, lambda p: table.to_parquet(p, index=False))
+  atomic_write(layout.root / RESULTS_FILE, lambda p: table.to_parquet(p, index=False))
   return StudyReport(
     root=layout.root,
     units=tuple(u.name for u in study_units),
@@ -739,7 +740,7 @@ def publish(layout: StudyLayout, output: UnitOutput, *, tests: tuple[str, ...], 
     part = layout.partition_file(unit)
     part.parent.mkdir(parents=True, exist_ok=True)
     rows = table.drop(columns=list(PARTITION_COLUMNS))
-    _atomic(part, lambda p: rows.to_parquet(p, index=False))
+    atomic_write(part, lambda p: rows.to_parquet(p, index=False))
     entry["table"] = str(part.relative_to(layout.root))
     files.append(entry["table"])
     exported = defgraspsim.write_unit(
@@ -757,7 +758,7 @@ def publish(layout: StudyLayout, output: UnitOutput, *, tests: tuple[str, ...], 
   )
   manifest = layout.manifest_file(unit)
   manifest.parent.mkdir(parents=True, exist_ok=True)
-  _atomic(manifest, lambda p: p.write_text(json.dumps(entry, indent=2)))
+  atomic_write(manifest, lambda p: p.write_text(json.dumps(entry, indent=2)))
   return entry
 
 
@@ -769,14 +770,6 @@ def _sha256(path: pathlib.Path) -> str:
   return digest.hexdigest()
 
 
-def _atomic(path: pathlib.Path, write) -> None:
-  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-  try:
-    write(tmp)
-    os.replace(tmp, path)
-  finally:
-    if tmp.exists():
-      tmp.unlink()
 
 
 # -- cost estimate --------------------------------------------------------------------------

@@ -346,6 +346,21 @@ def _squeeze(run: GraspRun, result: PickupResult) -> bool:
   result.squeeze_time = float(data.time)
   at_force = node_positions(gm, data)
   features = _features(run, contacts)
+  record_at_force(
+    gm, result, features, at_force,
+    separation=run.separation(), force=float(run.squeeze.filtered_force[0].sum()),
+  )
+  return True
+
+
+def record_at_force(
+  gm: GraspModel, result: PickupResult, features: GraspFeatures, at_force: np.ndarray, *, separation: float, force: float
+) -> None:
+  """Fills the features, per-finger values and pre-contact / at-force arrays of a converged squeeze.
+
+  at_force: node positions at convergence, world [m], shape (n, 3); separation: finger separation
+  [m]; force: total filtered closing force [N]. Shared by the C and Warp backends.
+  """
   result.features = features.as_row()
   result.per_finger = {
     "pure_distances": features.pure_dist,
@@ -353,19 +368,18 @@ def _squeeze(run: GraspRun, result: PickupResult) -> bool:
     "edge_distances": features.edge_dist,
     "num_gripper_contacts": features.num_contacts,
   }
-  result.gripper_distance_at_force = run.separation()
-  result.gripper_force_at_force = float(run.squeeze.filtered_force[0].sum())
+  result.gripper_distance_at_force = separation
+  result.gripper_force_at_force = force
   pre = stress_summary(gm.material, gm.reference, gm.pre_contact_positions)
-  force = stress_summary(gm.material, gm.reference, at_force)
+  at = stress_summary(gm.material, gm.reference, at_force)
   result.arrays.update(
     pre_contact_positions=gm.pre_contact_positions - gm.offset,
     positions_at_force=at_force - gm.offset,
     pre_contact_stresses=pre.von_mises,
-    stresses_at_force=force.von_mises,
+    stresses_at_force=at.von_mises,
     pre_contact_se=np.asarray(pre.strain_energy),
-    se_at_force=np.asarray(force.strain_energy),
+    se_at_force=np.asarray(at.strain_energy),
   )
-  return True
 
 
 def _squeeze_until_converged(run: GraspRun, result: PickupResult | None) -> sensing.FingerContacts | None:

@@ -747,24 +747,8 @@ def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResul
     separation=separation,
   )
   result.squeeze_time = float(host["force_time"][w])
-  result.features = features.as_row()
-  result.per_finger = {
-    "pure_distances": features.pure_dist,
-    "perp_distances": features.perp_dist,
-    "edge_distances": features.edge_dist,
-    "num_gripper_contacts": features.num_contacts,
-  }
-  result.gripper_distance_at_force = separation
-  result.gripper_force_at_force = float(host["force_filtered"][w].sum())
-  pre = stress_summary(gm.material, gm.reference, gm.pre_contact_positions)
-  force = stress_summary(gm.material, gm.reference, at_force)
-  result.arrays.update(
-    pre_contact_positions=gm.pre_contact_positions - gm.offset,
-    positions_at_force=at_force - gm.offset,
-    pre_contact_stresses=pre.von_mises,
-    stresses_at_force=force.von_mises,
-    pre_contact_se=np.asarray(pre.strain_energy),
-    se_at_force=np.asarray(force.strain_energy),
+  mujoco_c.record_at_force(
+    gm, result, features, at_force, separation=separation, force=float(host["force_filtered"][w].sum())
   )
 
 

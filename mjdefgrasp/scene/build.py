@@ -24,11 +24,9 @@ class SceneConfig:
   Attributes:
     timestep: simulation step [s].
     solver: constraint solver; "auto" = CG below newton_min_young, Newton from it on.
-    newton_min_young: Young's modulus [Pa] from which "auto" picks Newton. Measured on the prism
-      held by the hand: at 2e5 Pa CG runs 132 steps/s against Newton's 47 with the same sinking;
-      at 2e9 Pa CG needs 300-900 iterations a step, stays under-converged (finger forces differ,
-      the object drifts ~1 mm/s along the closing axis) and runs 50 steps/s, Newton converges in
-      1 iteration at 90 steps/s.
+    newton_min_young: Young's modulus [Pa] from which "auto" picks Newton. tools/bench_contact.py
+      on the held prism: at 2e5 Pa CG 134 steps/s, Newton 48, the same sinking (0.08 mm/s); at
+      2e9 Pa CG is under-converged (0.27 mm/s sinking, 55 steps/s), Newton 0.05 mm/s at 74 steps/s.
     impratio: frictional-to-normal constraint impedance ratio [-].
     tolerance: constraint solver tolerance [-].
     iterations: solver iteration cap (also caps the discrete integrator's M+K solve).
@@ -53,8 +51,8 @@ class SceneConfig:
   tolerance: float = 1e-6
   iterations: int = 1000
   # Stiff, nearly hard contacts (timeconst 2 dt, dmax 0.9999) and impratio 100: with the paper's
-  # 1.3 force margin the default softness (0.02 s, 0.95) let a held prism creep ~1 mm/s; these
-  # keep the sinking under 0.4 mm over the 5 s hold at E = 2e5 and 2e9 Pa.
+  # 1.3 force margin softer contacts (solref 0.005, dmax 0.99, impratio 10) let a held prism sink
+  # ~1.2 mm/s; these give 0.05-0.08 mm/s (tools/bench_contact.py).
   contact_solref: tuple[float, float] = (0.002, 1.0)
   contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.9999, 0.001, 0.5, 2.0)
   flex_radius: float = 0.0005

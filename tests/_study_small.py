@@ -9,7 +9,12 @@ import h5py
 import numpy as np
 import pandas as pd
 
+import mjdefgrasp
 from mjdefgrasp.dataset import study
+
+# Child processes must import the package this test process imported (the installed one in CI),
+# not a source checkout that would shadow it from the working directory or PYTHONPATH.
+PACKAGE_ROOT = pathlib.Path(mjdefgrasp.__file__).resolve().parents[1]
 
 # Top-down across the object's y side, pads a few mm above its middle (as in test_pickup.py).
 CENTRED = np.r_[0.0, 0.0, 0.106, 0.0, 0.70710678, 0.70710678, 0.0]

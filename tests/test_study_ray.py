@@ -10,16 +10,15 @@ import pytest
 
 from mjdefgrasp.dataset import study
 
-from _study_small import UNITS, assert_same_dataset, dataset, write_study
+from _study_small import PACKAGE_ROOT, UNITS, assert_same_dataset, dataset, write_study
 
 ray = pytest.importorskip("ray", reason="Ray is the optional extra mjdefgrasp[ray]; not installed")
-REPO = pathlib.Path(__file__).resolve().parents[1]
 RAY_CPUS = 2
 
 
 @pytest.fixture
 def ray_cluster():
-  env = {"PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+  env = {"PYTHONPATH": os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])}
   if "MJDEFGRASP_CACHE" in os.environ:
     env["MJDEFGRASP_CACHE"] = os.environ["MJDEFGRASP_CACHE"]
   ray.init(num_cpus=RAY_CPUS, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False)

@@ -14,18 +14,17 @@ import pytest
 
 from mjdefgrasp.dataset import study
 
-from _study_small import UNITS, assert_same_dataset, dataset, write_study
+from _study_small import PACKAGE_ROOT, UNITS, assert_same_dataset, dataset, write_study
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
 KILL_TIMEOUT = 300.0  # [s] the first unit must be published by then
 POLL = 0.1  # [s]
 
 
 def _start(config: pathlib.Path) -> subprocess.Popen:
-  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")]))
   return subprocess.Popen(
     [sys.executable, "-m", "mjdefgrasp.cli.study_commands", "study", str(config), "--quiet", "--jobs", "2"],
-    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+    cwd=config.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
   )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import sys
 import threading
 import warnings
 from pathlib import Path
@@ -24,8 +25,22 @@ class PluginMissingError(InputError):
 
 
 def library_path() -> Path:
-  """Where the library lives: next to this module (wheel install or in-place build)."""
-  return _PACKAGE_DIR / LIBRARY_NAME
+  """Where the library lives: next to this module (wheel install or in-place build).
+
+  A source checkout on `sys.path` (`python -m` run from its root, a Ray worker started there)
+  shadows the installed package without carrying the compiled library, so the installed copies
+  of this package further down `sys.path` are searched next; the header-version check in
+  `_load` still refuses a library built against another MuJoCo.
+  """
+  here = _PACKAGE_DIR / LIBRARY_NAME
+  if here.is_file():
+    return here
+  relative = _PACKAGE_DIR.relative_to(_PACKAGE_DIR.parents[1])
+  for entry in sys.path:
+    candidate = Path(entry or ".").resolve() / relative / LIBRARY_NAME
+    if candidate.is_file():
+      return candidate
+  return here
 
 
 @functools.cache

@@ -153,7 +153,19 @@ def _dynamic_outcome(tests, pickup_ok: dict, directions: dict, n_nodes: int, n_e
   return columns, arrays
 
 
-def _row(obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, result, target_force: float, mass: float, dynamic_columns: dict) -> dict:
+def _direction_times(directions: dict) -> tuple[float, float]:
+  """(simulated [s], wall [s]) of a grasp's dynamic-test runs, {test: {direction: DirectionResult}}."""
+  runs = [run for per_test in directions.values() for run in per_test.values()]
+  return float(sum(r.sim_time for r in runs)), float(sum(r.wall_time for r in runs))
+
+
+def _row(
+  obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, result, target_force: float, mass: float,
+  dynamic_columns: dict, directions: dict | None = None,
+) -> dict:
+  """One results row; directions ({test: {direction: DirectionResult}}) add their simulated and
+  wall time to the grasp's sim_time and wall_time (every test of the grasp)."""
+  extra_sim, extra_wall = _direction_times(directions or {})
   row = {
     "object": obj_name,
     "material": material.model.value,
@@ -174,8 +186,8 @@ def _row(obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, res
     "mass": mass,
     "pickup_slip": result.pickup_slip,
     "squeeze_time": result.squeeze_time,
-    "sim_time": result.sim_time,
-    "wall_time": result.wall_time,
+    "sim_time": result.sim_time + extra_sim,
+    "wall_time": result.wall_time + extra_wall,
     "solver_warnings": result.solver_warnings,
   }
   for name in schema.FEATURE_COLUMNS:
@@ -227,8 +239,9 @@ def evaluate(
     scale: mesh file units to metres.
     element_size: target tetrahedron edge [m] (None: the mesher's default; primitives then use
       their shipped meshes).
-    backend: "mujoco" (MuJoCo C, grasps over processes), "warp" (MuJoCo Warp, every grasp of an
-      (object, E) as worlds of one batch) or "auto" (Warp when a CUDA device exists).
+    backend: "mujoco" (MuJoCo C, grasps over processes), "warp" (MuJoCo Warp: every grasp of an
+      (object, E) as worlds of one batch, then every grasp × direction of each dynamic test as
+      one batch) or "auto" (Warp when a CUDA device exists).
     device: Warp device, "cuda" or "cpu".
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
@@ -269,7 +282,10 @@ def evaluate(
   n_nodes, n_elements = obj.tet.num_nodes, obj.tet.num_elements
 
   if backend == "warp":
-    _evaluate_on_warp(tasks, scenes, grasp_set, by_unit, obj.name, protocol, device, store, progress, total)
+    _evaluate_on_warp(
+      tasks, scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device, store, progress, total,
+      n_nodes, n_elements,
+    )
     tasks = []
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
     # Grasps go in chunks of `jobs`: phase 1 (squeeze, pickup, forks) for the chunk, then phase 2
@@ -297,7 +313,10 @@ def evaluate(
         columns, dynamic_arrays = _dynamic_outcome(
           tests, {t: f is not None for t, f in forks.items()}, directions.get(key, {}), n_nodes, n_elements
         )
-        row = _row(obj.name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, target_force, mass, columns)
+        row = _row(
+          obj.name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, target_force, mass, columns,
+          directions.get(key, {}),
+        )
         store.save_grasp(unit, grasp_id, row, {**_arrays(result), **dynamic_arrays})
         bar.update()
 
@@ -320,33 +339,56 @@ def evaluate(
 
 
 def resolve_backend(backend: str, tests: tuple[Test, ...]) -> str:
-  """"mujoco" or "warp" for the requested backend name and tests."""
+  """"mujoco" or "warp" for the requested backend name ("auto": Warp when a CUDA device exists)."""
   from mjdefgrasp.backends import warp as warp_backend
 
   name = backend.strip().lower()
   if name not in ("mujoco", "warp", "auto"):
     raise InputError(f"unknown backend {backend!r}; choose mujoco, warp or auto")
-  only_pickup = set(tests) == {Test.PICKUP}
   if name == "auto":
-    return "warp" if warp_backend.cuda_available() and only_pickup else "mujoco"
-  if name == "warp" and not only_pickup:
-    raise InputError("the Warp backend runs the pickup test only so far; use --tests pickup or --backend mujoco")
+    return "warp" if warp_backend.cuda_available() else "mujoco"
   return name
 
 
-def _evaluate_on_warp(tasks, scenes, grasp_set, by_unit, obj_name, protocol, device, store, progress, total) -> None:
-  """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp."""
+# Pickup-test columns; blanked when the pickup test was not asked for (the Warp battery always
+# simulates the whole hold, the C backend stops at the fork), so both backends write the same row.
+_PICKUP_METRICS = ("pickup_success", "stress_max", "deformation_max", "strain_energy", "pickup_slip")
+_PICKUP_ARRAYS = ("positions_under_gravity", "stresses_under_gravity", "se_under_gravity", "gripper_positions_under_gravity")
+
+
+def _evaluate_on_warp(
+  tasks, scenes, grasp_set, by_unit, obj_name, protocol, dynamic, tests, device, store, progress, total, n_nodes,
+  n_elements,
+) -> None:
+  """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp, then each
+  dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.run_battery_batch)."""
   from mjdefgrasp.backends import warp as warp_backend
+  from mjdefgrasp.backends import warp_dynamic
 
   device = warp_backend.resolve_device(device)
   with _progress(total, total - len(tasks), progress, f"{obj_name} grasps (warp, {device})") as bar:
     for unit in dict.fromkeys(u for u, _ in tasks):
       ids = [i for u, i in tasks if u == unit]
       prepared = warp_backend.prepare(scenes[unit], protocol)
-      results = warp_backend.run_pickup_batch(prepared, grasp_set.poses[ids], protocol, device=device)
-      for grasp_id, result in zip(ids, results):
-        columns, arrays = _dynamic_outcome((Test.PICKUP,), {}, {}, 0, 0)
-        row = _row(obj_name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, prepared.grasp.target_force, prepared.grasp.mass, columns)
+      results, runs, _ = warp_dynamic.run_battery_batch(
+        prepared, grasp_set.poses[ids], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
+        device=device,
+      )
+      for k, (grasp_id, result) in enumerate(zip(ids, results)):
+        if Test.PICKUP not in tests:
+          for name in _PICKUP_METRICS:
+            setattr(result, name, np.nan)
+          for name in _PICKUP_ARRAYS:
+            result.arrays.pop(name, None)
+        dynamic_tests = [t for t in tests if t in _DYNAMIC]
+        directions = {t: runs[(k, t.value)] for t in dynamic_tests if (k, t.value) in runs}
+        columns, arrays = _dynamic_outcome(
+          tests, {t: (k, t.value) in runs for t in dynamic_tests}, directions, n_nodes, n_elements,
+        )
+        row = _row(
+          obj_name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, prepared.grasp.target_force,
+          prepared.grasp.mass, columns, directions,
+        )
         store.save_grasp(unit, grasp_id, row, {**_arrays(result), **arrays})
         bar.update()
 

@@ -65,3 +65,11 @@ def assert_same_dataset(a: tuple[pd.DataFrame, dict], b: tuple[pd.DataFrame, dic
     assert a[1][name].keys() == b[1][name].keys(), name
     for key in a[1][name]:
       np.testing.assert_array_equal(a[1][name][key], b[1][name][key], err_msg=f"{name}:{key}")
+
+
+def pinned_device(barrier) -> tuple[int, str | None]:
+  """(pid, CUDA_VISIBLE_DEVICES) of the worker running this, once every worker holds a task."""
+  import os
+
+  barrier.wait(timeout=60)
+  return os.getpid(), os.environ.get("CUDA_VISIBLE_DEVICES")

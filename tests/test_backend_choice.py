@@ -20,7 +20,8 @@ def test_backend_resolution():
   assert resolve_backend("warp", (Test.PICKUP,)) == "warp"
   expected = "warp" if warp_backend.cuda_available() else "mujoco"
   assert resolve_backend("auto", (Test.PICKUP,)) == expected
-  assert resolve_backend("auto", tuple(Test)) == "mujoco"
+  assert resolve_backend("auto", tuple(Test)) == expected
+  assert resolve_backend("warp", tuple(Test)) == "warp"  # the whole battery runs on Warp
   with pytest.raises(InputError, match="unknown backend"):
     resolve_backend("bullet", (Test.PICKUP,))
 
@@ -54,3 +55,43 @@ def test_warp_backend_through_evaluate_matches_mujoco_c(tmp_path):
   assert c.pickup_success[0] == w.pickup_success[0]
   for column in ("gripper_sep", "pure_dist"):
     assert w[column][0] == pytest.approx(c[column][0], rel=0.1), column
+
+
+def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path):
+  """All four tests on Warp through evaluate(): the same rows, columns and arrays as MuJoCo C.
+
+  16 directions per dynamic test; one reorientation angle at twice the speed keeps Warp's CPU
+  device to a few minutes; the per-test physics parity is in test_backend_warp_dynamic.py. Both
+  backends run the same 50-iteration solver cap. Measured (C, Warp): linear_instability 46.4,
+  46.4 m/s²; angular_instability 642.0, 641.1 rad/s²; deformation_controllability 0.291, 0.256 mm.
+  """
+  import h5py
+
+  from mjdefgrasp.protocol.dynamic import DynamicConfig, ReorientConfig
+  from test_backend_warp import box_object
+
+  box = box_object(tmp_path)
+  path = tmp_path / "box.msh"
+  io.save_tetmesh(box.tet, path)
+  top = box.tet.nodes[:, 2].max()
+  pose = np.r_[0.0, 0.0, top + 0.101 - 0.015, 0.0, 0.70710678, 0.70710678, 0.0]
+  beside = pose + np.r_[0.0, 0.15, 0, 0, 0, 0, 0]
+  dynamic = DynamicConfig(
+    fork_delay=0.03,
+    reorient=ReorientConfig(angular_speed=6.0, angles=(np.pi / 4,)),
+  )
+  kwargs = dict(grasps=GraspSet(poses=np.stack([pose, beside])), jobs=1, progress=False, dynamic=dynamic,
+                scene_config=SceneConfig(iterations=50),
+                protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
+  c = evaluate(path, out=tmp_path / "c", backend="mujoco", **kwargs)
+  w = evaluate(path, out=tmp_path / "w", backend="warp", device="cpu", **kwargs)
+  assert list(c.status) == list(w.status) == ["ok", "no_contact"]
+  assert c.pickup_success[0] == w.pickup_success[0] == 1.0
+  for column in ("linear_instability", "angular_instability", "deformation_controllability", "stress_max"):
+    assert np.isfinite(c[column][0]) and np.isfinite(w[column][0]), column
+    assert np.isnan(c[column][1]) and np.isnan(w[column][1]), column
+  for column in ("linear_instability", "angular_instability"):
+    assert w[column][0] == pytest.approx(c[column][0], rel=0.15), column
+  assert w.deformation_controllability[0] == pytest.approx(c.deformation_controllability[0], rel=0.3)
+  with h5py.File(next((tmp_path / "c").rglob("*.h5"))) as fc, h5py.File(next((tmp_path / "w").rglob("*.h5"))) as fw:
+    assert sorted(fc) == sorted(fw)

@@ -13,6 +13,7 @@ is held to that sensitivity (40 %) and the mean — the `angular_instability` co
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -32,6 +33,15 @@ DYNAMIC = DynamicConfig(fork_delay=0.03)  # the short protocol holds 0.05 s
 DIRECTIONS = [0, 4, 8, 13]  # one per ring, both hemispheres
 PER_DIRECTION_LIMIT = 0.40
 MEAN_LIMIT = 0.15
+# Reorientation (1.07 s of turning) is run at 200 solver iterations: at the 50 used elsewhere the
+# float32 solve leaves enough residual that the object creeps in the fingers and Warp's largest
+# deformation over these directions came out 50 % above C's (0.435 vs 0.291 mm, measured); at 200
+# it is 10 % (0.321 mm) and the per-angle values a median 7 % apart. C itself moves per angle by up
+# to 30 % when its fork is taken 1 ms later (its maximum by under 1 %), so 20 % bounds the maximum
+# (the deformation_controllability column) and the median per-angle difference.
+REORIENT_ITERATIONS = 200
+REORIENT_DIRECTIONS = [4, 8]  # the two of DIRECTIONS with the largest deformation
+REORIENT_LIMIT = 0.20
 # angular contacts grow as the box turns in the fingers: sized up front so the test does not re-run
 SIZES = warp_backend.BufferSizes(nconmax=300, nccdmax=300, njmax=1000)
 
@@ -123,3 +133,112 @@ def test_trajectory_table_reproduces_discrete_target():
     np.testing.assert_allclose(row[k.TRAJ_A_SIN] * kr + row[k.TRAJ_A_VERS] * kkr, expect.linear_acceleration[0], atol=1e-5)
     np.testing.assert_allclose(row[k.TRAJ_V] * axis, expect.angular_velocity[0], atol=1e-9)
     np.testing.assert_allclose(row[k.TRAJ_A] * axis, expect.angular_acceleration[0], atol=1e-5)
+
+
+# -- reorientation ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def reorient_forks(prepared):
+  """(C reorientation forks, Warp pickup outcome with squeezed states, Warp forks) for POSES."""
+  c = [mujoco_c.run_grasp(prepared.grasp, pose, pickup=True, reorient_fork=True, dynamic=DYNAMIC)[2] for pose in POSES]
+  outcome = warp_backend.simulate_pickup_batch(
+    prepared, POSES, PROTOCOL, device="cpu", chunk_steps=50, iterations=CPU_ITERATIONS, capture_squeezed=True,
+  )
+  fork_set, report = warp_dynamic.reorient_forks(
+    prepared, outcome, POSES, PROTOCOL, dynamic=DYNAMIC, device="cpu", iterations=CPU_ITERATIONS,
+  )
+  assert report.nworld == 2 and report.reruns == ()  # only the grasps whose pickup is OK resume
+  assert list(fork_set.rows) == [0, 1, -1]
+  return c, outcome, fork_set
+
+
+def _c_slip_force(prepared, pose):
+  """F_slip as mujoco_c computes it, at its own F_p convergence."""
+  from mjdefgrasp.dataset.schema import GraspStatus
+
+  gm = prepared.grasp
+  run = mujoco_c.GraspRun(gm, np.r_[pose[:3] + gm.offset, pose[3:]])
+  assert mujoco_c._squeeze(run, mujoco_c.PickupResult(status=GraspStatus.OK))
+  return mujoco_c.reorient_force(mujoco_c.GraspRun.resume(gm, run.snapshot()), DYNAMIC), run
+
+
+def test_squeezed_capture_gives_mujoco_c_slip_force(prepared, reorient_forks):
+  _, outcome, _ = reorient_forks
+  squeezed, gm = outcome.squeezed, prepared.grasp
+  from mjdefgrasp.protocol.dynamic import slip_force
+
+  for w in (0, 1):
+    c_force, c_run = _c_slip_force(prepared, POSES[w])
+    assert len(squeezed.contact_points[w]) == int(c_run.contacts().count.sum())
+    assert squeezed.time[w] == pytest.approx(c_run.data.time, abs=0.01)
+    w_force = slip_force(
+      contact_points=squeezed.contact_points[w],
+      object_com=outcome.results[w].arrays["positions_at_force"].mean(axis=0) + gm.offset,
+      closing_axis=squeezed.closing_axis[w], mass=gm.mass, gravity=float(np.linalg.norm(gm.model.opt.gravity)),
+      friction=gm.material.friction, target_force=gm.target_force, config=DYNAMIC.reorient,
+    )
+    assert w_force > gm.target_force  # the raised squeeze is a real raise on this box
+    assert w_force == pytest.approx(c_force, rel=0.05)
+  assert len(squeezed.contact_points[2]) == 0 and np.isnan(squeezed.time[2])  # the miss never squeezed
+
+
+def test_reorient_forks_match_mujoco_c(prepared, reorient_forks):
+  c, _, fork_set = reorient_forks
+  w = fork_set.forks
+  assert [f is None for f in c] == [False, False, True]
+  assert [f is None for f in w] == [f is None for f in c]
+  gm = prepared.grasp
+  data = mujoco.MjData(gm.model)
+  for cf, wf, pose in zip(c[:2], w[:2], POSES):
+    f_slip, _ = _c_slip_force(prepared, pose)
+    for fork in (cf, wf):
+      mujoco.mj_setState(gm.model, data, fork.state, mujoco_c._STATE)
+      # the fingers hold the raised squeeze: each motor near F_slip / 2
+      np.testing.assert_allclose(data.ctrl[gm.hand.finger_actuators], 0.5 * f_slip, rtol=0.15)
+    assert wf.finger_positions.sum() == pytest.approx(cf.finger_positions.sum(), abs=3e-4)
+    assert np.linalg.norm(wf.object_com - cf.object_com) < 1e-3
+    np.testing.assert_allclose(wf.hand_pose, cf.hand_pose, atol=1e-12)
+
+
+def test_reorientation_directions_match_mujoco_c(prepared, reorient_forks):
+  c_forks, _, _ = reorient_forks
+  fork = c_forks[0]
+  c = [mujoco_c.run_direction(prepared.grasp, fork, DynamicTest.REORIENT, k, dynamic=DYNAMIC) for k in REORIENT_DIRECTIONS]
+  w, report = warp_dynamic.run_direction_batch(
+    prepared, [fork], DynamicTest.REORIENT, PROTOCOL, dynamic=DYNAMIC, device="cpu", directions=REORIENT_DIRECTIONS,
+    iterations=REORIENT_ITERATIONS, sizes=SIZES,
+  )
+  assert report.reruns == ()
+  slots = len(DYNAMIC.reorient.angles)
+  for cr, k in zip(c, REORIENT_DIRECTIONS):
+    wr = w[0][k]
+    assert bool(wr.failure_reason) == bool(cr.failure_reason), (k, cr.failure_reason, wr.failure_reason)
+    assert wr.positions.shape == cr.positions.shape == (slots, prepared.grasp.reference.num_nodes, 3)
+    assert np.all(np.isfinite(wr.positions)) and np.all(np.isfinite(wr.deformation))
+    # recorded at the same angles: the hand turned the object by the same rotation
+    assert wr.sim_time == pytest.approx(cr.sim_time, abs=2 * prepared.model.opt.timestep)
+  c_def = np.array([r.deformation for r in c])
+  w_def = np.array([w[0][k].deformation for k in REORIENT_DIRECTIONS])
+  assert abs(w_def.max() - c_def.max()) <= REORIENT_LIMIT * c_def.max(), (c_def, w_def)
+  assert np.median(np.abs(w_def - c_def) / c_def) <= REORIENT_LIMIT, (c_def, w_def)
+
+
+def test_device_state_forking_seeds_the_worlds_as_the_host_path(prepared, reorient_forks):
+  """Direction worlds seeded on the device from a batch's fork states equal those seeded through
+  the host from the same forks (mj_setState of each Fork)."""
+  _, _, fork_set = reorient_forks
+  forks = [f for f in fork_set.forks if f is not None]
+  sources = fork_set.rows[fork_set.rows >= 0]
+  directions = np.array([0, 13])
+  with warp_backend.wp.ScopedDevice("cpu"):
+    host = warp_dynamic._DirectionBatch(
+      prepared, forks, directions, DynamicTest.REORIENT, DYNAMIC, SIZES, iterations=CPU_ITERATIONS, tolerance=None,
+    )
+    device = warp_dynamic._DirectionBatch(
+      prepared, forks, directions, DynamicTest.REORIENT, DYNAMIC, SIZES, iterations=CPU_ITERATIONS, tolerance=None,
+      device_states=fork_set.states, sources=sources,
+    )
+  for name in (*warp_backend.STATE_ROWS, "time"):
+    a, b = getattr(host.d, name).numpy(), getattr(device.d, name).numpy()
+    assert a.shape == b.shape and np.all(np.isfinite(a)), name
+    np.testing.assert_array_equal(a, b, err_msg=name)
+  assert host.d.qpos.numpy().size and np.ptp(host.d.time.numpy()) > 0  # two distinct forks

@@ -29,7 +29,7 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
   protocol = ProtocolConfig()
   dt = 2.0**-10  # step times exact in float32: no ties at the ramp and settle-window boundaries
   s_params, _ = warp_backend._params(protocol, dt)
-  nworld, steps = 6, 400
+  nworld, steps = 6, 1000
   target = rng.uniform(2.0, 8.0, nworld)
   state = squeeze.initial_state(nworld)
   dev = dict(
@@ -39,15 +39,29 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
     converged_time=wp.array(np.full(nworld, np.nan, np.float32)),
   )
   ctrl = wp.zeros((nworld, 2), dtype=float)
+  ramp_from = wp.zeros(nworld, dtype=float)
   touch_at = rng.integers(20, 80, (nworld, 2))
+  # the reorientation fork raises the target of converged worlds (to F_slip) and ramps again
+  raise_at, raised = 500, np.arange(nworld) % 2 == 0
   seen = set()
   for k in range(steps):
     t = k * dt
+    if k == raise_at:
+      assert np.all(state.phase[raised] == squeeze.SqueezePhase.CONVERGED)
+      lifted = squeeze.raise_target(state, time=t, previous_target=target)
+      pick = lambda a, b: np.where(raised.reshape((-1,) + (1,) * (np.ndim(a) - 1)), a, b)  # noqa: E731
+      state = squeeze.SqueezeState(**{f: pick(getattr(lifted, f), getattr(state, f)) for f in lifted.__dataclass_fields__})
+      target = np.where(raised, 3.0 * target, target)
+      dev["phase"].assign(state.phase.astype(np.int32))
+      for name in ("contact_time", "within_since", "converged_time"):
+        dev[name].assign(getattr(state, name).astype(np.float32))
+      ramp_from.assign(state.ramp_from.astype(np.float32))
     q = rng.uniform(0.0, 0.04, (nworld, 2))
     v = rng.normal(scale=0.05, size=(nworld, 2))
     in_contact = k >= touch_at
     # forces that settle at the set point, so the law reaches CONVERGED
     force = np.where(in_contact, 0.5 * target[:, None] * (1 + 0.01 * rng.normal(size=(nworld, 2))), 0.0)
+    force = np.where(raised[:, None] & (k >= raise_at) & (k < raise_at + 60), 0.5 * force, force)  # lags the new ramp
     expected, state = squeeze.squeeze_step(
       state, time=t, timestep=dt, finger_position=q, finger_velocity=v, finger_force=force,
       in_contact=in_contact, target_force=target, config=protocol.squeeze,
@@ -57,7 +71,7 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
       inputs=[
         s_params, wp.array(np.full(nworld, t, np.float32)), wp.array(q.astype(np.float32)),
         wp.array(v.astype(np.float32)), wp.vec2i(0, 1), wp.vec2i(0, 1), wp.array(force.astype(np.float32)),
-        wp.array(in_contact.astype(np.int32)), wp.array(target.astype(np.float32)), wp.vec2i(0, 1),
+        wp.array(in_contact.astype(np.int32)), wp.array(target.astype(np.float32)), ramp_from, wp.vec2i(0, 1),
         dev["phase"], dev["contact_time"], dev["contact_separation"], dev["filtered"], dev["integral"],
         dev["within_since"], dev["converged_time"],
       ],
@@ -69,6 +83,7 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
     np.testing.assert_allclose(dev["converged_time"].numpy(), state.converged_time, atol=1e-6)
     seen.update(state.phase.tolist())
   assert seen == {0, 1, 2}
+  assert np.all(state.converged_time[raised] > raise_at * dt)  # converged again, at the raised target
 
 
 def test_hand_control_kernel_equals_hand_control():

@@ -8,10 +8,10 @@ Measures, in one run:
     stepping a grasp in contact with the C backend's own controllers;
   * Warp world-steps/s at each --nworld (default 1, 64, 512, 2048, 8192) with the full per-step
     controller sequence of the batch, in CUDA graphs, and the peak GPU memory per world;
-  * the wall time of the pickup test for --grasps grasps of one (object, E) as one batch, and from
-    it the four-test battery and DefGraspSim's study (34 objects × 50 grasps × 4 moduli × 4 tests)
-    in GPU-hours — a projection: the three dynamic tests are not on this backend yet and are
-    costed as 16 direction worlds per grasp for --dynamic-time simulated seconds each;
+  * the wall time of the whole four-test battery for --grasps grasps of one (object, E) on the
+    Warp backend (warp_dynamic.run_battery_batch: the pickup batch, the reorientation-fork batch,
+    and each dynamic test's grasps × 16 directions as one batch), per batch, and from it
+    DefGraspSim's study (34 objects × 50 grasps × 4 moduli × 4 tests) in GPU-hours;
   * whether 50 grasps × 16 directions of the ~2,000-node object fit in GPU memory.
 
 Usage: python tools/bench_warp.py [--json out.json] [--quick]
@@ -61,6 +61,7 @@ except ImportError as missing:
 
 from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 from mjdefgrasp.material import Material  # noqa: E402
 from mjdefgrasp.mesh import io  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
@@ -182,10 +183,12 @@ def main() -> None:
   parser.add_argument("--steps", type=int, default=50, help="timed Warp steps (one CUDA graph)")
   parser.add_argument("--warmup", type=int, default=50, help="Warp steps before timing")
   parser.add_argument("--c-steps", type=int, default=300)
-  parser.add_argument("--grasps", type=int, default=50, help="grasps of the pickup battery run")
-  parser.add_argument("--dynamic-time", type=float, default=1.5,
-                      help="simulated seconds per dynamic test and direction, for the projection [s]")
+  parser.add_argument("--grasps", type=int, default=50, help="grasps of the four-test battery run (0: none)")
+  parser.add_argument("--battery-objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS),
+                      help="objects whose battery is run (default: every benchmarked object)")
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
+  parser.add_argument("--iterations", type=int, default=None,
+                      help="solver iteration cap of the battery run (default: the scene's; a low cap for CPU checks)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.device == "cuda" and not warp_backend.cuda_available():
@@ -228,29 +231,35 @@ def main() -> None:
         f" solver iterations {row['mean_solver_iterations']:.0f}{'; ITERATION CAP HIT' if row['iteration_cap_hit'] else ''}"
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
-    if args.grasps:
+    if args.grasps and name in args.battery_objects:
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
-      outcome = warp_backend.simulate_pickup_batch(wgm, poses, ProtocolConfig(), device=args.device)
-      pickup_wall = outcome.report.wall_time
+      started = time.perf_counter()
+      results, runs, reports = warp_dynamic.run_battery_batch(
+        wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations,
+      )
+      battery = time.perf_counter() - started
       statuses = {}
-      for r in outcome.results:
+      for r in results:
         statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
-      good = [row for row in entry["warp"] if "error" not in row]
-      best = max(good, key=lambda row: row["world_steps_per_s"])["world_steps_per_s"] if good else float("nan")
-      dt = float(wgm.model.opt.timestep)
-      dynamic_wall = 3 * args.grasps * DIRECTIONS * (args.dynamic_time / dt) / best
-      battery = pickup_wall + dynamic_wall
+      phases = {
+        key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
+                  saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory)
+        for key, rep in reports.items()
+      }
       units = STUDY["objects"] * STUDY["moduli"]
       entry["battery"] = dict(
-        grasps=args.grasps, pickup_wall_s=pickup_wall, pickup_steps=outcome.report.steps, statuses=statuses,
-        reruns=len(outcome.report.reruns), dynamic_projection_s=dynamic_wall, battery_projection_s=battery,
-        study_gpu_hours=units * battery / 3600.0, peak_memory_bytes=outcome.report.peak_memory,
+        grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+        peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
       )
+      print(f"  four-test battery of {args.grasps} grasps, measured: {battery:.1f} s wall ({statuses})")
+      for key, ph in phases.items():
+        print(
+          f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
+          f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
+        )
       print(
-        f"  pickup of {args.grasps} grasps in one batch: {pickup_wall:.1f} s wall ({outcome.report.steps} steps; {statuses})\n"
-        f"  four-test battery (dynamic tests projected at {best:.0f} world-steps/s): {battery:.1f} s\n"
         f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
-        f"{STUDY['tests']} tests): {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
+        f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
       )
     if name == "box2000" and args.device == "cuda":
       nworld = STUDY["grasps"] * DIRECTIONS

@@ -472,10 +472,22 @@ def _lift(run: GraspRun, result: PickupResult, *, full_hold: bool, fork: bool, d
 def _reorient_fork(gm: GraspModel, squeezed, dynamic: DynamicConfig) -> Fork | None:
   """From the F_p-converged state: raise the squeeze to max(F_p, F_slip), pick up, fork."""
   run = GraspRun.resume(gm, squeezed)
+  f_slip = reorient_force(run, dynamic)
+  run.squeeze = squeeze_law.raise_target(run.squeeze, time=run.data.time, previous_target=np.array([run.target_force]))
+  run.target_force = f_slip
+  scratch = PickupResult(status=GraspStatus.OK)
+  if _squeeze_until_converged(run, scratch) is None:
+    return None
+  return _lift(run, scratch, full_hold=False, fork=True, dynamic=dynamic)
+
+
+def reorient_force(run: GraspRun, dynamic: DynamicConfig = DynamicConfig()) -> float:
+  """F_slip [N] of the reorientation test from the run's current finger–object contact patch."""
+  gm = run.gm
   contacts = run.contacts()
   points = np.concatenate([p for p in contacts.points if len(p)]) if np.any(contacts.count) else np.zeros((0, 3))
   rotation = run.data.xmat[gm.hand.hand_body].reshape(3, 3)
-  f_slip = slip_force(
+  return slip_force(
     contact_points=points,
     object_com=object_com(gm, run.data),
     closing_axis=rotation[:, 0],
@@ -485,12 +497,6 @@ def _reorient_fork(gm: GraspModel, squeezed, dynamic: DynamicConfig) -> Fork | N
     target_force=gm.target_force,
     config=dynamic.reorient,
   )
-  run.squeeze = squeeze_law.raise_target(run.squeeze, time=run.data.time, previous_target=np.array([run.target_force]))
-  run.target_force = f_slip
-  scratch = PickupResult(status=GraspStatus.OK)
-  if _squeeze_until_converged(run, scratch) is None:
-    return None
-  return _lift(run, scratch, full_hold=False, fork=True, dynamic=dynamic)
 
 
 def _object_on_pads(run: GraspRun) -> np.ndarray:

@@ -68,6 +68,9 @@ MIN_CONTACTS = 64
 # Each re-run after an overflow multiplies the overflowing buffers by this.
 GROWTH = 2
 MAX_RERUNS = 6
+# The integration state a world is forked or resumed with (mj_getState INTEGRATION's arrays; time,
+# eq_active and mocap are handled apart).
+STATE_ROWS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")
 # Steps beyond the longest possible protocol before a world counts as stuck (a safety net).
 EXTRA_STEPS = 100
 
@@ -178,7 +181,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> WarpGraspModel:
   c_data = mujoco.MjData(gm.model)
   mujoco.mj_setState(gm.model, c_data, gm.settled_state, mujoco_c._STATE)
   settled = mujoco.MjData(model)
-  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+  for name in STATE_ROWS:
     getattr(settled, name)[:] = getattr(c_data, name)
   settled.time = 0.0
   mujoco.mj_forward(model, settled)
@@ -209,14 +212,62 @@ class BatchReport:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Squeezed:
+  """The worlds' full state at F_p convergence (the reorientation test restarts from it).
+
+  rows: integration state per name of STATE_ROWS, float64, shape (nworld, width); time: [s],
+  shape (nworld,); filtered, integral: squeeze controller's filtered force and integral term [N],
+  shape (nworld, 2); contact_separation: [m], shape (nworld,); contact_points: per world, the
+  finger–object contact points then, world [m], shape (k, 3); NaN time where a world never
+  converged. closing_axis: the hand's x axis then (world), shape (nworld, 3).
+  """
+
+  rows: dict[str, np.ndarray]
+  time: np.ndarray
+  closing_axis: np.ndarray
+  filtered: np.ndarray
+  integral: np.ndarray
+  contact_separation: np.ndarray
+  contact_points: list[np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Resume:
+  """Seeds a batch from captured states instead of fresh grasps: world i continues `squeezed`'s
+  world `worlds[i]` with its squeeze target raised to `target_force[i]` [N] (raise_target: the
+  ramp restarts at the resume time from the previous set point `previous_target[i]` / 2)."""
+
+  squeezed: Squeezed
+  worlds: np.ndarray
+  target_force: np.ndarray
+  previous_target: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DeviceStates:
+  """Fork states left on the device by a batch, for state forking without a host round trip.
+
+  rows: per name of STATE_ROWS, (nworld, width) float32 arrays; time: (nworld,) [s]; device:
+  the Warp device holding them. Row w is world w's fork (garbage where it took none).
+  """
+
+  rows: dict[str, wp.array]
+  time: wp.array
+  device: str
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class BatchOutcome:
   """results, report; forks: per world, the state fork_delay after the platform's lowest point
   (mujoco_c.Fork, None where the grasp dropped or still touched the platform; None when no
-  fork_delay was given)."""
+  fork_delay was given); fork_states: the same forks on the device (row w: world w);
+  squeezed: the states at F_p convergence (when asked for)."""
 
   results: list[PickupResult]
   report: BatchReport
   forks: list[mujoco_c.Fork | None] | None = None
+  fork_states: DeviceStates | None = None
+  squeezed: Squeezed | None = None
 
 
 def run_pickup_batch(
@@ -245,6 +296,9 @@ def simulate_pickup_batch(
   iterations: int | None = None,
   tolerance: float | None = None,
   fork_delay: float | None = None,
+  capture_squeezed: bool = False,
+  resume: Resume | None = None,
+  hold_time: float | None = None,
 ) -> BatchOutcome:
   """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
 
@@ -256,6 +310,9 @@ def simulate_pickup_batch(
   solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
   fork_delay: also fork each world this long [s] after the platform reached its lowest point
   (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
+  capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
+  resume: start from captured states instead (poses_mesh: each resumed world's grasp pose);
+  hold_time: the pickup hold [s] (None: the protocol's).
   """
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
@@ -273,7 +330,10 @@ def simulate_pickup_batch(
     overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
     if not overflow:
       with wp.ScopedDevice(device):
-        batch = _Batch(wgm, poses, sizes, iterations=iterations, tolerance=tolerance, fork_delay=fork_delay)
+        batch = _Batch(
+          wgm, poses, sizes, iterations=iterations, tolerance=tolerance, fork_delay=fork_delay,
+          capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
+        )
         overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
       if not overflow & BUFFER_OVERFLOWS:
         break
@@ -299,8 +359,29 @@ def simulate_pickup_batch(
     other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
-  forks = None if fork_delay is None else [_fork(wgm, host, w) for w in range(len(poses))]
-  return BatchOutcome(results=results, report=report, forks=forks)
+  forks = fork_states = None
+  if fork_delay is not None:
+    forks = [_fork(wgm, host, w) for w in range(len(poses))]
+    fork_states = DeviceStates(
+      rows={name: batch.fork[name] for name in STATE_ROWS}, time=batch.fork["snap"]["time"], device=device,
+    )
+  squeezed = _squeezed(host, batch.max_points) if capture_squeezed else None
+  return BatchOutcome(results=results, report=report, forks=forks, fork_states=fork_states, squeezed=squeezed)
+
+
+def _squeezed(host: dict, capacity: int) -> Squeezed:
+  counts = host["sqz_count"]
+  if np.any(counts > capacity):
+    raise SimulationError(f"a world had {counts.max()} finger contacts at F_p, more than the {capacity} captured")
+  return Squeezed(
+    rows={name: host[f"sqz_{name}"] for name in STATE_ROWS},
+    time=host["force_time"],
+    closing_axis=host["force_rotation"][:, :, 0],
+    filtered=host["force_filtered"],
+    integral=host["sqz_integral"],
+    contact_separation=host["sq_contact_separation"].astype(np.float64),
+    contact_points=[host["sqz_points"][w, : counts[w]] for w in range(len(counts))],
+  )
 
 
 def _fork(wgm: WarpGraspModel, host: dict, w: int) -> mujoco_c.Fork | None:
@@ -311,7 +392,7 @@ def _fork(wgm: WarpGraspModel, host: dict, w: int) -> mujoco_c.Fork | None:
   gm = wgm.grasp
   data = mujoco.MjData(gm.model)
   mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco_c._STATE)
-  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+  for name in STATE_ROWS:
     getattr(data, name)[:] = host[f"fork_{name}"][w]
   data.time = float(host["fork_snap_time"][w])
   state = np.empty(mujoco.mj_stateSize(gm.model, mujoco_c._STATE))
@@ -387,7 +468,7 @@ def fork(model: mujoco.MjModel, seed: mujoco.MjData, d, sources: np.ndarray, siz
   sources = np.asarray(sources, dtype=np.int32)
   out = put_batch(model, seed, len(sources), sizes)
   rows = wp.array(sources, dtype=int)
-  for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+  for name in STATE_ROWS:
     src, dst = getattr(d, name), getattr(out, name)
     if dst.shape[1]:
       wp.launch(kernels.gather_rows_float_kernel, dim=dst.shape, inputs=[src, rows], outputs=[dst])
@@ -405,7 +486,8 @@ class _Batch:
 
   def __init__(
     self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None,
-    tolerance: float | None = None, fork_delay: float | None = None,
+    tolerance: float | None = None, fork_delay: float | None = None, capture_squeezed: bool = False,
+    resume: Resume | None = None, hold_time: float | None = None,
   ):
     gm, model = wgm.grasp, wgm.model
     ids = gm.hand
@@ -432,13 +514,22 @@ class _Batch:
     qvel[:, ids.free_dof : ids.free_dof + 6] = 0.0
     qpos[:, ids.finger_qpos] = FRANKA.max_travel  # fully open
     qvel[:, ids.finger_dofs] = 0.0
-    self.d.qpos.assign(qpos.astype(np.float32))
-    self.d.qvel.assign(qvel.astype(np.float32))
+    self.resume = resume
+    if resume is None:
+      self.d.qpos.assign(qpos.astype(np.float32))
+      self.d.qvel.assign(qvel.astype(np.float32))
+    else:
+      for name in STATE_ROWS:
+        if getattr(self.d, name).shape[1]:
+          getattr(self.d, name).assign(resume.squeezed.rows[name][resume.worlds].astype(np.float32))
+      self.d.time.assign(resume.squeezed.time[resume.worlds].astype(np.float32))
 
     flex = gm.flex_id
     self.vert_start = int(model.flex_vertadr[flex])
     self.nvert = int(model.flex_vertnum[flex])
     self.squeeze_params, self.pickup_params = _params(gm.protocol, float(model.opt.timestep))
+    if hold_time is not None:
+      self.pickup_params.hold_time = float(hold_time)
     self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
     self.iterations = int(self.m.opt.iterations)
     gains = control.HandGains()
@@ -471,8 +562,18 @@ class _Batch:
     floats2 = lambda: wp.zeros((n, 2), dtype=float)  # noqa: E731
     self.sq = dict(
       phase=ints(), contact_time=wp.array(nan), contact_separation=wp.array(nan), filtered=floats2(),
-      integral=floats2(), within_since=wp.array(nan), converged_time=wp.array(nan),
+      integral=floats2(), within_since=wp.array(nan), converged_time=wp.array(nan), ramp_from=wp.array(zero),
     )
+    if resume is not None:
+      # squeeze.raise_target, per world
+      sel, f32 = resume.worlds, lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+      self.target_force.assign(f32(resume.target_force))
+      self.sq["phase"].assign(np.full(n, kernels.SQUEEZE_SQUEEZING, dtype=np.int32))
+      self.sq["contact_time"].assign(f32(resume.squeezed.time[sel]))
+      self.sq["contact_separation"].assign(f32(resume.squeezed.contact_separation[sel]))
+      self.sq["filtered"].assign(f32(resume.squeezed.filtered[sel]))
+      self.sq["integral"].assign(f32(resume.squeezed.integral[sel]))
+      self.sq["ramp_from"].assign(f32(0.5 * np.asarray(resume.previous_target)))
     self.contacts = dict(
       force=floats2(), count=wp.zeros((n, 2), dtype=int), point_sum=wp.zeros((n, 2), dtype=wp.vec3),
       on_platform=ints(),
@@ -490,7 +591,16 @@ class _Batch:
     if self.fork_offset is not None:
       rows = lambda name: wp.zeros(getattr(self.d, name).shape, dtype=float)  # noqa: E731
       self.fork = dict(flag=ints(), taken=ints(), off=ints(), snap=self._snapshot())
-      self.fork.update({name: rows(name) for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")})
+      self.fork.update({name: rows(name) for name in STATE_ROWS})
+    self.squeezed = None
+    # a world's finger contacts at F_p: at most its share of the contact pool, doubled for slack
+    self.max_points = 2 * sizes.nconmax
+    if capture_squeezed:
+      rows = lambda name: wp.zeros(getattr(self.d, name).shape, dtype=float)  # noqa: E731
+      self.squeezed = {name: rows(name) for name in STATE_ROWS}
+      self.squeezed.update(
+        integral=floats2(), count=ints(), points=wp.zeros((n, self.max_points), dtype=wp.vec3),
+      )
     self.steps = 0
 
   def _snapshot(self) -> dict:
@@ -526,7 +636,7 @@ class _Batch:
       dim=self.nworld,
       inputs=[
         self.squeeze_params, d.time, d.qpos, d.qvel, self.finger_qpos, self.finger_dof, c["force"], c["count"],
-        self.target_force, self.finger_actuator, sq["phase"], sq["contact_time"], sq["contact_separation"],
+        self.target_force, sq["ramp_from"], self.finger_actuator, sq["phase"], sq["contact_time"], sq["contact_separation"],
         sq["filtered"], sq["integral"], sq["within_since"], sq["converged_time"],
       ],
       outputs=[d.ctrl],
@@ -590,6 +700,8 @@ class _Batch:
         kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert),
         inputs=[flag, d.flexvert_xpos, self.vert_start], outputs=[s["nodes"]],
       )
+    if self.squeezed is not None:
+      self._capture_squeezed()
     wp.launch(
       kernels.count_saturation_kernel, dim=self.nworld,
       inputs=[ev["world_phase"], d.solver_niter, self.iterations], outputs=[self.saturated],
@@ -616,9 +728,24 @@ class _Batch:
       outputs=[s["time"], s["finger_q"], s["rotation"], s["pads"], s["count"], s["point_sum"], s["filtered"]],
     )
     wp.launch(kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert), inputs=[fk["flag"], d.flexvert_xpos, self.vert_start], outputs=[s["nodes"]])
-    for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
+    for name in STATE_ROWS:
       if fk[name].shape[1]:
         wp.launch(kernels.capture_rows_kernel, dim=fk[name].shape, inputs=[fk["flag"], getattr(d, name)], outputs=[fk[name]])
+
+  def _capture_squeezed(self) -> None:
+    d, sz, flag = self.d, self.squeezed, self.ev["capture_force"]
+    for name in STATE_ROWS:
+      if sz[name].shape[1]:
+        wp.launch(kernels.capture_rows_kernel, dim=sz[name].shape, inputs=[flag, getattr(d, name)], outputs=[sz[name]])
+    wp.launch(kernels.capture_rows_kernel, dim=sz["integral"].shape, inputs=[flag, self.sq["integral"]], outputs=[sz["integral"]])
+    wp.launch(
+      kernels.capture_contact_points_kernel, dim=d.naconmax,
+      inputs=[
+        flag, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.worldid,
+        self.finger_geoms, self.wgm.grasp.flex_id,
+      ],
+      outputs=[sz["count"], sz["points"]],
+    )
 
   def _step(self, check: bool) -> None:
     self._control()
@@ -635,7 +762,8 @@ class _Batch:
     """Runs until every world finished; returns the OR of all worlds' overflow bits."""
     mjw.forward(self.m, self.d)
     self._sense()
-    touching = self.contacts["count"].numpy().sum(axis=1) > 0
+    # a resumed world is mid-grasp: touching is expected, not an initial collision
+    touching = (self.contacts["count"].numpy().sum(axis=1) > 0) & (self.resume is None)
     status = np.where(touching, kernels.STATUS_INITIAL_COLLISION, kernels.STATUS_OK).astype(np.int32)
     self.ev["status"].assign(status)
     self.ev["world_phase"].assign(np.where(touching, kernels.WORLD_DONE, kernels.WORLD_SQUEEZE).astype(np.int32))
@@ -669,12 +797,14 @@ class _Batch:
     out["saturated"] = self.saturated.numpy()
     out["overflow"] = self.d.overflow.numpy()
     out["poses_world"] = self.poses_world
+    if self.squeezed is not None:
+      out.update({f"sqz_{k}": v.numpy().astype(np.float64) if k != "count" else v.numpy() for k, v in self.squeezed.items()})
     if self.fork_offset is not None:
       for k, v in self.fork.items():
         if k == "snap":
           out.update({f"fork_snap_{j}": a.numpy().astype(np.float64) for j, a in v.items()})
         else:
-          out[f"fork_{k}"] = v.numpy().astype(np.float64) if k in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl") else v.numpy()
+          out[f"fork_{k}"] = v.numpy().astype(np.float64) if k in STATE_ROWS else v.numpy()
     return out
 
 

@@ -49,7 +49,7 @@ from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS
-from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration
+from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration, slip_force
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
 
 DirectionResult = mujoco_c.DirectionResult
@@ -64,13 +64,42 @@ _ANGLE_SLACK = 1e-9
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DirectionBatchReport:
   """nworld: worlds of the one batch (grasps × directions); steps: steps run; sizes: buffer sizes
-  of the final run; reruns: overflow bitmasks of abandoned runs; wall_time [s]."""
+  of the final run; reruns: overflow bitmasks of abandoned runs; wall_time [s]; saturated_steps:
+  per world, steps at which the solver stopped at its iteration cap, shape (nworld,); peak_memory:
+  device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU)."""
 
   nworld: int
   steps: int
   sizes: warp_backend.BufferSizes
   reruns: tuple[int, ...]
   wall_time: float
+  saturated_steps: np.ndarray
+  peak_memory: int
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ForkSet:
+  """One fork per pose of a battery and where their states are on the device.
+
+  forks: per pose, mujoco_c.Fork or None; states: the batch's fork states on the device (None if
+  none was taken); rows: per pose, its row in `states` (−1 where it has no fork).
+  """
+
+  forks: list[Fork | None]
+  states: warp_backend.DeviceStates | None
+  rows: np.ndarray
+
+  @classmethod
+  def of(cls, outcome: warp_backend.BatchOutcome, poses: np.ndarray | None = None, count: int | None = None) -> ForkSet:
+    """The forks of a batch whose world i is pose poses[i] of `count` (default: world i is pose i)."""
+    n = len(outcome.forks) if count is None else count
+    poses = np.arange(len(outcome.forks)) if poses is None else np.asarray(poses, dtype=int)
+    forks: list[Fork | None] = [None] * n
+    rows = np.full(n, -1, dtype=int)
+    for world, (pose, fork) in enumerate(zip(poses, outcome.forks)):
+      if fork is not None:
+        forks[pose], rows[pose] = fork, world
+    return cls(forks=forks, states=outcome.fork_states, rows=rows)
 
 
 def trajectory_table(test: DynamicTest, dynamic: DynamicConfig, timestep: float) -> tuple[np.ndarray, int]:
@@ -131,6 +160,7 @@ class _DirectionBatch:
   def __init__(
     self, wgm: warp_backend.WarpGraspModel, forks: list[Fork], directions: np.ndarray, test: DynamicTest,
     dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
+    device_states: warp_backend.DeviceStates | None = None, sources: np.ndarray | None = None,
   ):
     gm = wgm.grasp
     ids = gm.hand
@@ -154,18 +184,21 @@ class _DirectionBatch:
     self.m.eq_data = wp.array(eq_data.astype(np.float32), dtype=self.m.eq_data.dtype)
 
     self.d = warp_backend.put_batch(cmodel, wgm.settled, n, sizes)
-    host = mujoco.MjData(gm.model)
-    states = {name: [] for name in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")}
-    times = []
-    for f in forks:
-      mujoco.mj_setState(gm.model, host, f.state, mujoco_c._STATE)
-      for name in states:
-        states[name].append(getattr(host, name).copy())
-      times.append(host.time)
-    for name, rows in states.items():
-      if getattr(self.d, name).shape[1]:
-        getattr(self.d, name).assign(np.asarray(rows)[grasp_of].astype(np.float32))
-    self.d.time.assign(np.asarray(times)[grasp_of].astype(np.float32))
+    if device_states is not None:
+      self._gather(device_states, np.asarray(sources)[grasp_of])
+    else:
+      host = mujoco.MjData(gm.model)
+      states = {name: [] for name in warp_backend.STATE_ROWS}
+      times = []
+      for f in forks:
+        mujoco.mj_setState(gm.model, host, f.state, mujoco_c._STATE)
+        for name in states:
+          states[name].append(getattr(host, name).copy())
+        times.append(host.time)
+      for name, rows in states.items():
+        if getattr(self.d, name).shape[1]:
+          getattr(self.d, name).assign(np.asarray(rows)[grasp_of].astype(np.float32))
+      self.d.time.assign(np.asarray(times)[grasp_of].astype(np.float32))
     eq_active = np.zeros((n, cmodel.neq), dtype=bool)
     eq_active[:, ids.finger_locks] = True
     self.d.eq_active.assign(eq_active)
@@ -205,12 +238,23 @@ class _DirectionBatch:
       point_sum=wp.zeros((n, 2), dtype=wp.vec3), on_platform=wp.zeros(n, dtype=int),
     )
     self.done = wp.zeros(n, dtype=int)
+    self.saturated = wp.zeros(n, dtype=int)
+    self.iterations = int(self.m.opt.iterations)
     self.diverged = wp.zeros(n, dtype=int)
     self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
     self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
     self.end_step = wp.zeros(n, dtype=int)
     self.nodes = wp.array(np.full((n, self.slots, self.nvert, 3), np.nan, dtype=np.float32), dtype=wp.vec3)
     self.steps = 0
+
+  def _gather(self, states: warp_backend.DeviceStates, rows: np.ndarray) -> None:
+    """State forking on the device: world i starts from row rows[i] of `states`."""
+    index = wp.array(rows.astype(np.int32), dtype=int)
+    for name in warp_backend.STATE_ROWS:
+      dst = getattr(self.d, name)
+      if dst.shape[1]:
+        wp.launch(kernels.gather_rows_float_kernel, dim=dst.shape, inputs=[states.rows[name], index], outputs=[dst])
+    wp.launch(kernels.gather_float_kernel, dim=self.nworld, inputs=[states.time, index], outputs=[self.d.time])
 
   def _step(self) -> None:
     m, d, t, c = self.m, self.d, self.target, self.contacts
@@ -241,6 +285,10 @@ class _DirectionBatch:
         self.wgm.grasp.platform_geom,
       ],
       outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
+    )
+    wp.launch(
+      kernels.count_direction_saturation_kernel, dim=self.nworld,
+      inputs=[self.done, d.solver_niter, self.iterations], outputs=[self.saturated],
     )
     wp.launch(
       kernels.direction_events_kernel, dim=self.nworld,
@@ -297,12 +345,17 @@ def run_direction_batch(
   capture_graph: bool | None = None,
   iterations: int | None = None,
   tolerance: float | None = None,
+  device_states: warp_backend.DeviceStates | None = None,
+  sources: np.ndarray | None = None,
 ) -> tuple[list[dict[int, DirectionResult]], DirectionBatchReport]:
   """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
 
   Returns, per fork, {direction: DirectionResult} (mujoco_c.run_direction's result per world),
   and the batch report. directions: indices into DIRECTIONS (default: all 16); iterations,
-  tolerance: as in warp.simulate_pickup_batch.
+  tolerance: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
+  device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
+  then seeded on the device (state forking, no host round trip) and `forks` supply only the
+  small per-fork data (hand pose, pivots, finger positions).
   """
   if not forks:
     raise InputError("run_direction_batch needs at least one fork")
@@ -312,13 +365,21 @@ def run_direction_batch(
   if iterations is not None and iterations < 1:
     raise InputError(f"solver iterations must be >= 1, got {iterations}")
   device = warp_backend.resolve_device(device)
+  if device_states is not None:
+    if sources is None or len(sources) != len(forks):
+      raise InputError("device_states need one source row per fork")
+    if device_states.device != device:
+      raise InputError(f"the fork states are on {device_states.device}, the batch runs on {device}")
   wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
   sizes = sizes or warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
   started = wallclock.perf_counter()
   reruns = []
   for _ in range(warp_backend.MAX_RERUNS + 1):
     with wp.ScopedDevice(device):
-      batch = _DirectionBatch(wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance)
+      batch = _DirectionBatch(
+        wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance,
+        device_states=device_states, sources=sources,
+      )
       overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
     if not overflow & warp_backend.BUFFER_OVERFLOWS:
       break
@@ -328,7 +389,11 @@ def run_direction_batch(
     raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) in the {test.value} batch")
   wall = wallclock.perf_counter() - started
   results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
-  report = DirectionBatchReport(nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall)
+  report = DirectionBatchReport(
+    nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall,
+    saturated_steps=batch.saturated.numpy(),
+    peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
+  )
   return results, report
 
 
@@ -369,6 +434,56 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   return out
 
 
+def reorient_forks(
+  wgm: warp_backend.WarpGraspModel,
+  outcome: warp_backend.BatchOutcome,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig,
+  *,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  chunk_steps: int = 50,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+) -> tuple[ForkSet, warp_backend.BatchReport | None]:
+  """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
+
+  Every grasp whose pickup is OK restarts from its captured F_p-converged state (outcome from
+  simulate_pickup_batch(capture_squeezed=True)), the squeeze target raised to F_slip (slip_force
+  from its contact patch at F_p, on the host: a phase boundary), squeezes until it converges
+  again, lifts, and is forked fork_delay after the platform's lowest point. Returns the forks per
+  pose (None where the pickup failed, the raised squeeze did not converge or the object dropped)
+  with their device states, and the batch's report (None when no grasp was OK).
+  """
+  if outcome.squeezed is None:
+    raise InputError("reorient_forks needs the pickup batch's squeezed states (capture_squeezed=True)")
+  gm, sq = wgm.grasp, outcome.squeezed
+  worlds = np.array([w for w, r in enumerate(outcome.results) if r.status is GraspStatus.OK], dtype=int)
+  if not len(worlds):
+    n = len(outcome.results)
+    return ForkSet(forks=[None] * n, states=None, rows=np.full(n, -1, dtype=int)), None
+  gravity = float(np.linalg.norm(gm.model.opt.gravity))
+  f_slip = np.array([
+    slip_force(
+      contact_points=sq.contact_points[w],
+      object_com=outcome.results[w].arrays["positions_at_force"].mean(axis=0) + gm.offset,
+      closing_axis=sq.closing_axis[w],
+      mass=gm.mass, gravity=gravity, friction=gm.material.friction, target_force=gm.target_force,
+      config=dynamic.reorient,
+    )
+    for w in worlds
+  ])
+  resume = warp_backend.Resume(
+    squeezed=sq, worlds=worlds, target_force=f_slip, previous_target=np.full(len(worlds), gm.target_force),
+  )
+  raised = warp_backend.simulate_pickup_batch(
+    wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
+    iterations=iterations, tolerance=tolerance, fork_delay=dynamic.fork_delay, resume=resume,
+    hold_time=dynamic.fork_delay,
+  )
+  return ForkSet.of(raised, worlds, len(outcome.results)), raised.report
+
+
 def run_battery_batch(
   scene: Scene | warp_backend.WarpGraspModel,
   poses_mesh: np.ndarray,
@@ -381,19 +496,22 @@ def run_battery_batch(
   chunk_steps: int = 50,
   iterations: int | None = None,
   tolerance: float | None = None,
-) -> tuple[list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]]]:
+) -> tuple[
+  list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]
+]:
   """Squeeze + pickup of N poses (one batch of N worlds), then each dynamic test as one batch of
   N × 16 worlds from the grasps' forks.
 
-  Returns (PickupResult per pose, {(grasp index, test name): {direction: DirectionResult}}); a
+  Returns (PickupResult per pose, {(grasp index, test name): {direction: DirectionResult}},
+  {batch name: its report}: "pickup" and "reorient_fork" (warp.BatchReport) and each dynamic
+  test's name (DirectionBatchReport), for the batches that ran); a
   (grasp, test) key exists only where the grasp's fork for that test exists (mujoco_c.run_grasp's
   fork is not None), which is what api._dynamic_outcome's `pickup_ok` is.
 
   The pickup always runs its full hold (its metrics are filled even without "pickup" in tests);
-  the acceleration fork is captured on the device during that hold. The reorientation fork (the
-  squeeze raised to F_slip from the F_p-converged state, then its own lift) is not batched yet: it
-  comes from the MuJoCo C backend (mujoco_c.run_grasp(reorient_fork=True)) for each grasp whose
-  Warp pickup is OK; its 16 directions then run on Warp like the others.
+  the acceleration fork is captured on the device during that hold. The reorientation forks come
+  from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
+  simulated twice.
   directions: a subset of direction indices (tests); iterations, tolerance: as in
   warp.simulate_pickup_batch.
   """
@@ -408,25 +526,30 @@ def run_battery_batch(
   acceleration = [t for t in dynamic_tests if t != "reorient"]
   outcome = warp_backend.simulate_pickup_batch(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
-    fork_delay=dynamic.fork_delay if acceleration else None,
+    fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
   )
   results = outcome.results
-  forks: dict[str, list[Fork | None]] = {t: outcome.forks for t in acceleration}
+  reports: dict[str, object] = {"pickup": outcome.report}
+  forks: dict[str, ForkSet] = {t: ForkSet.of(outcome) for t in acceleration}
   if "reorient" in tests:
-    forks["reorient"] = [
-      mujoco_c.run_grasp(wgm.grasp, pose, pickup=False, reorient_fork=True, dynamic=dynamic)[2]
-      if result.status is GraspStatus.OK else None
-      for pose, result in zip(np.asarray(poses_mesh, dtype=np.float64), results)
-    ]
+    forks["reorient"], report = reorient_forks(
+      wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
+      iterations=iterations, tolerance=tolerance,
+    )
+    if report is not None:
+      reports["reorient_fork"] = report
   runs: dict[tuple[int, str], dict[int, DirectionResult]] = {}
   for name in dynamic_tests:
-    grasps = [i for i, f in enumerate(forks[name]) if f is not None]
+    fork_set = forks[name]
+    grasps = [i for i, f in enumerate(fork_set.forks) if f is not None]
     if not grasps:
       continue
-    per_grasp, _ = run_direction_batch(
-      wgm, [forks[name][i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
+    # seeded on the device from the fork states the batch left there (state forking)
+    per_grasp, reports[name] = run_direction_batch(
+      wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
+      device_states=fork_set.states, sources=fork_set.rows[grasps],
     )
     for i, result in zip(grasps, per_grasp):
       runs[(i, name)] = result
-  return results, runs
+  return results, runs, reports

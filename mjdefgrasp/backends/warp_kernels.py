@@ -91,6 +91,7 @@ def squeeze_kernel(
   finger_force: wp.array2d(dtype=float),
   finger_count: wp.array2d(dtype=int),
   target_force: wp.array(dtype=float),
+  ramp_from: wp.array(dtype=float),
   finger_actuator: wp.vec2i,
   # state, updated in place
   phase: wp.array(dtype=int),
@@ -126,7 +127,7 @@ def squeeze_kernel(
   ct = contact_time[w]
   if not wp.isnan(ct):
     ramp = wp.clamp((t - ct) / params.force_ramp_time, 0.0, 1.0)
-  command = set_point * ramp
+  command = ramp_from[w] + (set_point - ramp_from[w]) * ramp
   active = ph != SQUEEZE_CLOSING
   limit = 0.5 * set_point
   within = bool(active and ramp >= 1.0 and both)
@@ -567,6 +568,40 @@ def capture_nodes_kernel(
 
 
 @wp.kernel
+def capture_contact_points_kernel(
+  flag: wp.array(dtype=int),
+  nacon: wp.array(dtype=int),
+  naconmax: int,
+  contact_geom: wp.array(dtype=wp.vec2i),
+  contact_flex: wp.array(dtype=wp.vec2i),
+  contact_pos: wp.array(dtype=wp.vec3),
+  contact_worldid: wp.array(dtype=int),
+  finger_geoms: wp.array2d(dtype=int),
+  object_flex: int,
+  # out (count zeroed before the one capture of each world)
+  count: wp.array(dtype=int),
+  points: wp.array2d(dtype=wp.vec3),
+):
+  """Appends each flagged world's finger–object contact points (the patch F_slip is estimated
+  from); count may exceed the capacity points.shape[1], which the host reports."""
+  c = wp.tid()
+  if c >= wp.min(nacon[0], naconmax):
+    return
+  w = contact_worldid[c]
+  if flag[w] == 0:
+    return
+  geom = contact_geom[c]
+  flex = contact_flex[c]
+  for f in range(2):
+    if (_is_finger(geom[0], finger_geoms, f) and flex[1] == object_flex) or (
+      _is_finger(geom[1], finger_geoms, f) and flex[0] == object_flex
+    ):
+      slot = wp.atomic_add(count, w, 1)
+      if slot < points.shape[1]:
+        points[w, slot] = contact_pos[c]
+
+
+@wp.kernel
 def count_saturation_kernel(
   world_phase: wp.array(dtype=int),
   solver_niter: wp.array(dtype=int),
@@ -576,6 +611,19 @@ def count_saturation_kernel(
   """Counts the steps at which a running world's solver stopped at the iteration cap."""
   w = wp.tid()
   if world_phase[w] != WORLD_DONE and solver_niter[w] >= iterations:
+    saturated[w] = saturated[w] + 1
+
+
+@wp.kernel
+def count_direction_saturation_kernel(
+  done: wp.array(dtype=int),
+  solver_niter: wp.array(dtype=int),
+  iterations: int,
+  saturated: wp.array(dtype=int),
+):
+  """count_saturation_kernel for direction worlds (running while done == 0)."""
+  w = wp.tid()
+  if done[w] == 0 and solver_niter[w] >= iterations:
     saturated[w] = saturated[w] + 1
 
 

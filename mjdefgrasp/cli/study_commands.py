@@ -22,6 +22,7 @@ def add_study_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--dry-run", action="store_true", help="print the units, their state and the estimated cost; run nothing")
   parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run units as Ray tasks: auto, HOST:PORT, or local")
   parser.add_argument("--jobs", type=int, default=None, help="CPU cores to use locally (default: all)")
+  parser.add_argument("--gpus", type=int, default=None, help="GPUs of a local warp study, one worker each (default: all)")
   parser.add_argument("--quiet", action="store_true", help="no per-grasp progress bars")
 
 
@@ -37,6 +38,10 @@ def run_study(args) -> int:
     if args.jobs < 1:
       raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     config = dataclasses.replace(config, jobs=args.jobs)
+  if args.gpus is not None:
+    if args.gpus < 1:
+      raise InputError(f"--gpus must be at least 1, got {args.gpus}")
+    config = dataclasses.replace(config, gpus=args.gpus)
   report = study.run(config, ray_address=args.ray, dry_run=args.dry_run, progress=not args.quiet)
   if not args.dry_run:
     print(f"{len(report.units)} units: {len(report.skipped)} already finished, {len(report.ran)} run now")

@@ -61,8 +61,8 @@ TABLE_COLUMNS = (
   "mass",  # [kg]
   "pickup_slip",  # object displacement on the pads (closing axis excluded) over the hold [m]
   "squeeze_time",  # simulated time to force convergence [s]
-  "sim_time",  # simulated seconds for this grasp [s]
-  "wall_time",  # [s]
+  "sim_time",  # simulated seconds of all this grasp's tests (directions included) [s]
+  "wall_time",  # wall seconds of them (on Warp: its share of each batch) [s]
   "solver_warnings",
 )
 

@@ -71,7 +71,7 @@ DISK_MARGIN_BYTES = 64 * 2**20  # headroom for tables, manifests and temporary f
 
 class Backend(enum.Enum):
   MUJOCO = "mujoco"  # MuJoCo C on CPU cores
-  WARP = "warp"  # MuJoCo Warp on a GPU: one unit at a time locally, one GPU per Ray task
+  WARP = "warp"  # MuJoCo Warp: locally one worker process per GPU, one GPU per Ray task
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -104,6 +104,7 @@ class StudyConfig:
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
     jobs: CPU cores to use locally (None: all).
+    gpus: GPUs a local Warp study uses, one worker process each (None: every visible one).
   """
 
   objects: tuple[ObjectSpec, ...]
@@ -117,6 +118,7 @@ class StudyConfig:
   dynamic: DynamicConfig = DynamicConfig()
   out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
   jobs: int | None = None
+  gpus: int | None = None
 
   def __post_init__(self):
     if not self.objects:
@@ -138,6 +140,8 @@ class StudyConfig:
       raise InputError(f"grasps must be at least 1, got {self.grasps}")
     if self.jobs is not None and self.jobs < 1:
       raise InputError(f"jobs must be at least 1, got {self.jobs}")
+    if self.gpus is not None and self.gpus < 1:
+      raise InputError(f"gpus must be at least 1, got {self.gpus}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -159,7 +163,9 @@ def units(config: StudyConfig) -> list[Unit]:
 
 # -- configuration --------------------------------------------------------------------------
 
-_TOP_KEYS = frozenset({"objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "dynamic", "out", "jobs"})
+_TOP_KEYS = frozenset({
+  "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "dynamic", "out", "jobs", "gpus",
+})
 
 
 def load_config(path: str | pathlib.Path | None = None, *, preset: str | None = None, overrides: typing.Sequence[str] = ()) -> StudyConfig:
@@ -254,6 +260,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
   jobs = data.get("jobs")
+  gpus = data.get("gpus")
   return StudyConfig(
     objects=tuple(objects),
     moduli=moduli,
@@ -266,6 +273,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
     jobs=None if jobs in (None, 0) else int(jobs),
+    gpus=None if gpus in (None, 0) else int(gpus),
   )
 
 
@@ -683,21 +691,68 @@ def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, pr
   )
 
 
+def cuda_device_count() -> int:
+  """CUDA devices visible to this process (0 without Warp or a driver)."""
+  try:
+    import warp as wp
+  except ImportError:
+    return 0
+  return int(wp.get_cuda_device_count())
+
+
+def _pin_gpu(devices) -> None:
+  """Worker initializer: this process sees only the next free GPU of `devices` (a queue).
+
+  Runs before the worker imports Warp (units import it lazily), so CUDA_VISIBLE_DEVICES decides
+  which card the worker's "cuda" device is.
+  """
+  os.environ["CUDA_VISIBLE_DEVICES"] = str(devices.get())
+
+
+def gpu_pool_options(workers: int) -> dict:
+  """ProcessPoolExecutor options pinning each of `workers` spawned processes to its own GPU (the
+  first `workers` of CUDA_VISIBLE_DEVICES, or devices 0 … workers − 1)."""
+  import multiprocessing
+
+  visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+  ids = visible.split(",")[:workers] if visible else [str(i) for i in range(workers)]
+  devices = multiprocessing.get_context("spawn").Manager().Queue()
+  for device in ids:
+    devices.put(device.strip())
+  return {"initializer": _pin_gpu, "initargs": (devices,)}
+
+
+def gpu_workers(config: StudyConfig, pending: int) -> int:
+  """Worker processes of a local Warp study: one per GPU (config.gpus or every visible one),
+  never more than the pending units."""
+  visible = cuda_device_count()
+  if config.gpus is not None and config.gpus > max(visible, 1):
+    raise InputError(f"gpus = {config.gpus} but this machine shows {visible} CUDA device(s)")
+  wanted = config.gpus if config.gpus is not None else visible
+  return max(1, min(wanted, pending))
+
+
 def _run_local(config, layout, pending, grasps, progress, publish_output) -> None:
+  import multiprocessing
+  from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
   cores = config.jobs or os.cpu_count() or 1
+  pool_options = {}
   if config.backend is Backend.WARP:
-    at_once, jobs = 1, 1  # one GPU: units queue on it
+    # one process per GPU, each pinned to its own card; units queue on the workers
+    at_once, jobs = gpu_workers(config, len(pending)), 1
+    if at_once > 1:
+      pool_options = gpu_pool_options(at_once)
   else:
     at_once, jobs = parallelism(len(pending), grasps, cores)
   if at_once == 1:
     for unit in pending:
       publish_output(run_unit(_task(config, layout, unit, jobs=jobs, progress=progress)))
     return
-  import multiprocessing
-  from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
   # `spawn`: a forked MuJoCo/OpenGL/Warp state is not safe to reuse.
-  with ProcessPoolExecutor(max_workers=at_once, mp_context=multiprocessing.get_context("spawn")) as pool:
+  context = multiprocessing.get_context("spawn")
+  with ProcessPoolExecutor(max_workers=at_once, mp_context=context, **pool_options) as pool:
     running = {pool.submit(run_unit, _task(config, layout, u, jobs=jobs, progress=False)) for u in pending}
     while running:
       finished, running = wait(running, return_when=FIRST_COMPLETED)
@@ -796,15 +851,36 @@ def _measured_rows(layout: StudyLayout) -> pd.DataFrame:
   return frame.dropna(subset=["sim_time", "wall_time"])
 
 
+def simulated_seconds_per_grasp(config: StudyConfig) -> float:
+  """Simulated time of one grasp's tests from the protocol [s], each direction run to its end.
+
+  Squeeze + lowering + hold (the pickup, which also carries the linear and angular forks); the
+  reorientation's raised squeeze, lowering and fork delay, then 16 turns to the last angle; 16
+  linear and 16 angular ramps of their full duration. A grasp that fails early costs less.
+  """
+  from mjdefgrasp.protocol.directions import NUM_DIRECTIONS
+
+  pickup, dynamic = config.protocol.pickup, config.dynamic
+  total = SQUEEZE_SIM_SECONDS + pickup.lowering_time + pickup.hold_time
+  if "reorient" in config.tests:
+    turn = dynamic.reorient
+    ramp_angle = 0.5 * turn.angular_speed * turn.spin_up_time
+    per_direction = turn.spin_up_time + (turn.angles[-1] - ramp_angle) / turn.angular_speed
+    total += SQUEEZE_SIM_SECONDS + pickup.lowering_time + dynamic.fork_delay + NUM_DIRECTIONS * per_direction
+  for name, ramp in (("linear", dynamic.linear), ("angular", dynamic.angular)):
+    if name in config.tests:
+      total += NUM_DIRECTIONS * ramp.duration
+  return total
+
+
 def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit], sizes: dict[str, tuple[int, int]]) -> CostEstimate:
   """Pending single-core time from measured step rates.
 
   The rate is wall seconds per simulated second per tetrahedron, taken from the grasps this study
   already finished (their sim_time and wall_time columns, partial units included), per object
   where that object was measured, else the study's mean over objects, else the built-in rate
-  measured on the dev machine. Simulated time per grasp is the measured mean, else the
-  protocol's close+squeeze, lowering and hold times (pickup only: the dynamic tests are not
-  estimated before a measured grasp includes them).
+  measured on the dev machine. Simulated time per grasp is the measured mean, else
+  simulated_seconds_per_grasp (the protocol's times, an upper bound).
   """
   measured = _measured_rows(layout)
   count = grasps_per_unit(config)
@@ -819,11 +895,11 @@ def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit],
   else:
     rate_by_object = {}
     mean_rate = DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT
-    pickup = config.protocol.pickup
-    sim_per_grasp = SQUEEZE_SIM_SECONDS + pickup.lowering_time + pickup.hold_time
-    source = f"built-in rate {DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT:.2g} s per simulated s per element (nothing measured yet)"
-    if set(config.tests) - {"pickup"}:
-      source += "; pickup only, dynamic tests not estimated until measured"
+    sim_per_grasp = simulated_seconds_per_grasp(config)
+    source = (
+      f"built-in rate {DEFAULT_WALL_PER_SIM_SECOND_PER_ELEMENT:.2g} s per simulated s per element (nothing measured yet),"
+      f" {sim_per_grasp:.1f} simulated s per grasp (every direction run to its end: an upper bound)"
+    )
   done_grasps = measured.groupby("unit").grasp_id.nunique().to_dict() if len(measured) else {}
   per_unit = {}
   for unit in pending:

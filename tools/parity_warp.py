@@ -8,6 +8,7 @@ difference of the continuous metrics and features over the grasps both backends 
 Usage (GPU machine; --device cpu for a functional check on any machine):
   PYTHONPATH=. python tools/parity_warp.py [--object prism] [--young 2e5] [--grasps 50]
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
+      [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ sys.path.insert(0, str(REPO))
 
 from mjdefgrasp.api import evaluate  # noqa: E402
 from mjdefgrasp.dataset import schema  # noqa: E402
+from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
+from mjdefgrasp.scene.build import SceneConfig  # noqa: E402
 
 GOAL_SAME_SUCCESS = 0.95
 GOAL_MEDIAN_RELATIVE = 0.10
@@ -54,10 +57,17 @@ def main() -> None:
   parser.add_argument("--jobs", type=int, default=os.cpu_count(), help="MuJoCo C worker processes")
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--json", type=pathlib.Path)
+  parser.add_argument("--iterations", type=int, default=None,
+                      help="solver iteration cap of both runs (default: the scene's; a low cap for CPU checks)")
+  parser.add_argument("--hold-time", type=float, default=None, help="pickup hold [s] (default: the paper's)")
   args = parser.parse_args()
 
   folder = pathlib.Path(tempfile.mkdtemp(prefix="parity-"))
   common = dict(young=args.young, grasps=args.grasps, tests=args.tests, seed=args.seed, progress=True)
+  if args.iterations is not None:
+    common["scene_config"] = SceneConfig(iterations=args.iterations)
+  if args.hold_time is not None:
+    common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
   started = time.perf_counter()
   c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started

@@ -106,7 +106,7 @@ def test_arrays_are_found_by_rounded_modulus_and_grasp_id(tmp_path):
   from mjdefgrasp.analysis.results import ResultsDir
 
   (tmp_path / "arrays").mkdir()
-  with h5py.File(tmp_path / "arrays" / "cube_E2e05.h5", "w") as h5:
+  with h5py.File(tmp_path / "arrays" / "cube_E2e5.h5", "w") as h5:
     h5["grasp_id"] = np.array([3, 7, 9])
     h5["pickup_success"] = np.array([True, False, True])
   results = ResultsDir(path=tmp_path, table=pd.DataFrame(), run={})

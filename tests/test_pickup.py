@@ -70,7 +70,7 @@ def test_results_directory(tmp_path):
   pd.testing.assert_frame_equal(disk, table)
   import h5py
 
-  with h5py.File(tmp_path / "arrays" / "prism_E2e05.h5") as f:
+  with h5py.File(tmp_path / "arrays" / "prism_E2e5.h5") as f:
     n = f["positions_at_force"].shape[1]
     assert f["poses"].shape == (2, 7)
     assert f["pre_contact_positions"].shape == (2, n, 3)
@@ -105,10 +105,10 @@ def test_interrupted_run_resumes_without_redoing_finished_grasps(tmp_path):
                 protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)))
   evaluate("prism", out=tmp_path, **kwargs)
   stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "partial").rglob("grasp_*.npz")}
-  (tmp_path / "partial" / "prism_E2e05" / "grasp_00001.npz").unlink()  # as if killed before grasp 1 finished
+  (tmp_path / "partial" / "prism_E2e5" / "grasp_00001.npz").unlink()  # as if killed before grasp 1 finished
   table = evaluate("prism", out=tmp_path, **kwargs)
   assert len(table) == 2
-  kept = tmp_path / "partial" / "prism_E2e05" / "grasp_00000.npz"
+  kept = tmp_path / "partial" / "prism_E2e5" / "grasp_00000.npz"
   assert kept.stat().st_mtime_ns == stamp[kept]
   with pytest.raises(InputError, match="different configuration"):
     evaluate("prism", out=tmp_path, **{**kwargs, "young": 2e6})

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import schema
+from mjdefgrasp.dataset.store import unit_name
 from mjdefgrasp.errors import InputError
 
 TABLE_FILE = "results.parquet"
@@ -28,8 +29,8 @@ _ARRAY_NAME = re.compile(r"^(?P<object>.+)_E(?P<young>[-+0-9.eE]+)\.h5$")
 
 
 def array_file_name(object_name: str, young: float) -> str:
-  """arrays/<object>_E<E>.h5 as the eval names it (mjdefgrasp.dataset.store.unit_name: E in %.0e, no '+')."""
-  return f"{object_name}_E{young:.0e}.h5".replace("+", "")
+  """arrays/<object>_E<E>.h5 as the eval names it (mjdefgrasp.dataset.store.unit_name)."""
+  return f"{unit_name(object_name, young)}.h5"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -44,7 +45,7 @@ class ResultsDir:
   run: dict
 
   def array_file(self, object_name: str, young: float) -> pathlib.Path | None:
-    """The HDF5 file of (object, E), or None. The name's modulus may be rounded (the eval writes
+    """The HDF5 file of (object, E), or None. The name's modulus may be rounded (older evals wrote
     E in %.0e), so the file with the nearest modulus within _YOUNG_NAME_RTOL is taken."""
     folder = self.path / ARRAYS_DIR
     if not folder.is_dir():

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import schema
-from mjdefgrasp.dataset.store import atomic_write
+from mjdefgrasp.dataset.store import atomic_write, number_text
 from mjdefgrasp.errors import InputError
 
 NUM_DIRECTIONS = 16  # D: the regular directions of PROTOCOL.md
@@ -53,15 +53,6 @@ _FILE_PATTERN = re.compile(
 # The reference code's older names for the two acceleration modes.
 _MODE_ALIASES = {"shake": "lin_acc", "twist": "ang_acc"}
 _MODE_DATASET_ALIASES = {"shake_fail_accs": "lin_acc_fail_accs", "twist_fail_accs": "ang_acc_fail_accs"}
-
-
-def number_text(value: float) -> str:
-  """A modulus or density as the reference names it on its command line: 2e5, 1000, 0.3."""
-  value = float(value)
-  if value != 0 and (abs(value) >= 1e4 or abs(value) < 1e-3):
-    mantissa, exponent = np.format_float_scientific(value, trim="-", exp_digits=1).split("e")
-    return f"{mantissa}e{int(exponent)}"
-  return np.format_float_positional(value, trim="-")
 
 
 def result_path(root: str | pathlib.Path, *, object_name: str, density: float, young: float, poisson: float, mode: str, tag: str = "") -> pathlib.Path:

@@ -18,8 +18,19 @@ from mjdefgrasp.dataset.schema import TABLE_COLUMNS
 from mjdefgrasp.errors import InputError
 
 
+def number_text(value: float) -> str:
+  """A modulus or density as the reference names it on its command line: 2e5, 1000, 0.3."""
+  value = float(value)
+  if value != 0 and (abs(value) >= 1e4 or abs(value) < 1e-3):
+    mantissa, exponent = np.format_float_scientific(value, trim="-", exp_digits=1).split("e")
+    return f"{mantissa}e{int(exponent)}"
+  return np.format_float_positional(value, trim="-")
+
+
 def unit_name(object_name: str, young: float) -> str:
-  return f"{object_name}_E{young:.0e}".replace("+", "")
+  """<object>_E<E> with E exact in the reference's style (2e5, 2.4e5): distinct moduli never share
+  a name (`%.0e` made 2e5 and 2.4e5 both "2e05"; analysis still reads such older names)."""
+  return f"{object_name}_E{number_text(young)}"
 
 
 _TEXT_COLUMNS = frozenset({"object", "material", "status", "failure_reason"})

@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import defgraspsim
-from mjdefgrasp.dataset.store import atomic_write
+from mjdefgrasp.dataset.store import atomic_write, unit_name
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
 from mjdefgrasp.protocol.config import ProtocolConfig
@@ -153,7 +153,7 @@ class Unit:
 
   @property
   def name(self) -> str:
-    return f"{self.object.name}_E{defgraspsim.number_text(self.young)}"
+    return unit_name(self.object.name, self.young)
 
 
 def units(config: StudyConfig) -> list[Unit]:
@@ -552,7 +552,6 @@ class UnitOutput:
 def run_unit(task: UnitTask) -> UnitOutput:
   """Runs one unit through ``evaluate`` (resuming per grasp in its work dir) and returns it."""
   from mjdefgrasp.api import evaluate
-  from mjdefgrasp.dataset.store import unit_name
 
   started = time.perf_counter()
   work = pathlib.Path(task.work_dir)

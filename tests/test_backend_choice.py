@@ -34,18 +34,25 @@ def test_cuda_device_without_gpu_is_a_clear_error(capsys):
   assert code == 2 and len(err) == 1
 
 
-def test_warp_backend_through_evaluate_matches_mujoco_c(tmp_path):
-  # The Warp backend's own parity tests cover the physics; this checks the evaluate() wiring on the
-  # same 36-node box, with the solver capped at 50 iterations so Warp's CPU device stays quick.
+def _box_and_grasps(folder):
+  """The 36-node test box as a .msh file, and two grasps: centred top-down (pads 15 mm below the
+  top) and the same 15 cm to the side (no contact)."""
   from test_backend_warp import box_object
 
-  box = box_object(tmp_path)
-  path = tmp_path / "box.msh"
+  box = box_object(folder)
+  path = folder / "box.msh"
   io.save_tetmesh(box.tet, path)
   top = box.tet.nodes[:, 2].max()
   pose = np.r_[0.0, 0.0, top + 0.101 - 0.015, 0.0, 0.70710678, 0.70710678, 0.0]
   beside = pose + np.r_[0.0, 0.15, 0, 0, 0, 0, 0]
-  kwargs = dict(grasps=GraspSet(poses=np.stack([pose, beside])), tests="pickup", jobs=1, progress=False,
+  return path, GraspSet(poses=np.stack([pose, beside]))
+
+
+def test_warp_backend_through_evaluate_matches_mujoco_c(tmp_path):
+  # The Warp backend's own parity tests cover the physics; this checks the evaluate() wiring on the
+  # same 36-node box, with the solver capped at 50 iterations so Warp's CPU device stays quick.
+  path, grasps = _box_and_grasps(tmp_path)
+  kwargs = dict(grasps=grasps, tests="pickup", jobs=1, progress=False,
                 scene_config=SceneConfig(iterations=50),
                 protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
   c = evaluate(path, out=tmp_path / "c", backend="mujoco", **kwargs)
@@ -68,19 +75,13 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path):
   import h5py
 
   from mjdefgrasp.protocol.dynamic import DynamicConfig, ReorientConfig
-  from test_backend_warp import box_object
 
-  box = box_object(tmp_path)
-  path = tmp_path / "box.msh"
-  io.save_tetmesh(box.tet, path)
-  top = box.tet.nodes[:, 2].max()
-  pose = np.r_[0.0, 0.0, top + 0.101 - 0.015, 0.0, 0.70710678, 0.70710678, 0.0]
-  beside = pose + np.r_[0.0, 0.15, 0, 0, 0, 0, 0]
+  path, grasps = _box_and_grasps(tmp_path)
   dynamic = DynamicConfig(
     fork_delay=0.03,
     reorient=ReorientConfig(angular_speed=6.0, angles=(np.pi / 4,)),
   )
-  kwargs = dict(grasps=GraspSet(poses=np.stack([pose, beside])), jobs=1, progress=False, dynamic=dynamic,
+  kwargs = dict(grasps=grasps, jobs=1, progress=False, dynamic=dynamic,
                 scene_config=SceneConfig(iterations=50),
                 protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
   c = evaluate(path, out=tmp_path / "c", backend="mujoco", **kwargs)

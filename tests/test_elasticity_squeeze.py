@@ -2,8 +2,8 @@
 
 Two scenes: a grid cube between box fingers, and the shipped primitives in the real pipeline
 (`_primitive_squeeze.py`), every paper modulus on each. The prism is here; the spheroid and the cup
-have a file each (`test_elasticity_squeeze_spheroid.py`, `..._cup.py`) so a parallel test run
-(pytest -n, files kept whole) spreads the 12 primitive cases over workers. Measured per case with
+are in `test_elasticity_squeeze_curved.py`, so a parallel test run (pytest -n, files kept whole)
+spreads the 12 primitive cases over workers. Measured per case with
 the scene defaults (pytest --durations, 2-core machine): prism 23-41 s, spheroid 70 s (2e9) to
 144 s (2e4, CG at its 1000-iteration cap for much of the squeeze), cup 90 s (2e9) to 109 s (2e4).
 """

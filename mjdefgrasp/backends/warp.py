@@ -704,7 +704,7 @@ class _Batch:
       self._capture_squeezed()
     wp.launch(
       kernels.count_saturation_kernel, dim=self.nworld,
-      inputs=[ev["world_phase"], d.solver_niter, self.iterations], outputs=[self.saturated],
+      inputs=[ev["world_phase"], kernels.WORLD_DONE, d.solver_niter, self.iterations], outputs=[self.saturated],
     )
 
   def _capture_fork(self) -> None:

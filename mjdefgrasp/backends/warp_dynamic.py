@@ -287,8 +287,8 @@ class _DirectionBatch:
       outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
     )
     wp.launch(
-      kernels.count_direction_saturation_kernel, dim=self.nworld,
-      inputs=[self.done, d.solver_niter, self.iterations], outputs=[self.saturated],
+      kernels.count_saturation_kernel, dim=self.nworld,
+      inputs=[self.done, 1, d.solver_niter, self.iterations], outputs=[self.saturated],
     )
     wp.launch(
       kernels.direction_events_kernel, dim=self.nworld,

@@ -603,27 +603,16 @@ def capture_contact_points_kernel(
 
 @wp.kernel
 def count_saturation_kernel(
-  world_phase: wp.array(dtype=int),
+  phase: wp.array(dtype=int),
+  finished: int,
   solver_niter: wp.array(dtype=int),
   iterations: int,
   saturated: wp.array(dtype=int),
 ):
-  """Counts the steps at which a running world's solver stopped at the iteration cap."""
+  """Counts the steps at which a running world's solver stopped at the iteration cap; a world
+  runs while phase != finished (pickup: WORLD_DONE; direction worlds: done flag 1)."""
   w = wp.tid()
-  if world_phase[w] != WORLD_DONE and solver_niter[w] >= iterations:
-    saturated[w] = saturated[w] + 1
-
-
-@wp.kernel
-def count_direction_saturation_kernel(
-  done: wp.array(dtype=int),
-  solver_niter: wp.array(dtype=int),
-  iterations: int,
-  saturated: wp.array(dtype=int),
-):
-  """count_saturation_kernel for direction worlds (running while done == 0)."""
-  w = wp.tid()
-  if done[w] == 0 and solver_niter[w] >= iterations:
+  if phase[w] != finished and solver_niter[w] >= iterations:
     saturated[w] = saturated[w] + 1
 
 

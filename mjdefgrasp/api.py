@@ -372,7 +372,7 @@ def _evaluate_on_warp(
       prepared = warp_backend.prepare(scenes[unit], protocol)
       results, runs, _ = warp_dynamic.run_battery_batch(
         prepared, grasp_set.poses[ids], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-        device=device,
+        device=device, progress=progress,
       )
       for k, (grasp_id, result) in enumerate(zip(ids, results)):
         if Test.PICKUP not in tests:

@@ -64,7 +64,7 @@ def test_warp_backend_through_evaluate_matches_mujoco_c(tmp_path):
     assert w[column][0] == pytest.approx(c[column][0], rel=0.1), column
 
 
-def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path):
+def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path, capsys):
   """All four tests on Warp through evaluate(): the same rows, columns and arrays as MuJoCo C.
 
   16 directions per dynamic test; one reorientation angle at twice the speed keeps Warp's CPU
@@ -81,11 +81,16 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path):
     fork_delay=0.03,
     reorient=ReorientConfig(angular_speed=6.0, angles=(np.pi / 4,)),
   )
-  kwargs = dict(grasps=grasps, jobs=1, progress=False, dynamic=dynamic,
+  kwargs = dict(grasps=grasps, jobs=1, dynamic=dynamic,
                 scene_config=SceneConfig(iterations=50),
                 protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
-  c = evaluate(path, out=tmp_path / "c", backend="mujoco", **kwargs)
-  w = evaluate(path, out=tmp_path / "w", backend="warp", device="cpu", **kwargs)
+  c = evaluate(path, out=tmp_path / "c", backend="mujoco", progress=False, **kwargs)
+  capsys.readouterr()
+  w = evaluate(path, out=tmp_path / "w", backend="warp", device="cpu", progress=True, **kwargs)
+  shown = capsys.readouterr().err
+  for batch in ("squeeze + pickup", "reorientation forks", "linear directions", "angular directions", "reorient directions"):
+    assert batch in shown, batch  # each batch shows its bar of finished worlds
+  assert "2/2" in shown and "16/16" in shown  # pickup: 2 grasps; directions: the OK grasp x 16
   assert list(c.status) == list(w.status) == ["ok", "no_contact"]
   assert c.pickup_success[0] == w.pickup_success[0] == 1.0
   for column in ("linear_instability", "angular_instability", "deformation_controllability", "stress_max"):

@@ -299,6 +299,7 @@ def simulate_pickup_batch(
   capture_squeezed: bool = False,
   resume: Resume | None = None,
   hold_time: float | None = None,
+  progress: str | None = None,
 ) -> BatchOutcome:
   """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
 
@@ -312,7 +313,8 @@ def simulate_pickup_batch(
   (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
   capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
   resume: start from captured states instead (poses_mesh: each resumed world's grasp pose);
-  hold_time: the pickup hold [s] (None: the protocol's).
+  hold_time: the pickup hold [s] (None: the protocol's). progress: show a bar of finished worlds
+  with this description (None: no bar).
   """
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
@@ -326,7 +328,9 @@ def simulate_pickup_batch(
   sizes = sizes or buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
   started = wallclock.perf_counter()
   reruns = []
+  bar = progress_bar(progress, len(poses))
   for _ in range(MAX_RERUNS + 1):
+    advance(bar, 0)
     overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
     if not overflow:
       with wp.ScopedDevice(device):
@@ -334,7 +338,9 @@ def simulate_pickup_batch(
           wgm, poses, sizes, iterations=iterations, tolerance=tolerance, fork_delay=fork_delay,
           capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
         )
-        overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
+        overflow = batch.run(
+          chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+        )
       if not overflow & BUFFER_OVERFLOWS:
         break
       nnz = batch.d.njmax_nnz
@@ -345,6 +351,8 @@ def simulate_pickup_batch(
     sizes = sizes.grown(int(overflow), current_nnz=nnz)
   else:
     raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) after {MAX_RERUNS} re-runs")
+  if bar is not None:
+    bar.close()
   wall = wallclock.perf_counter() - started
   host = batch.host_arrays()
   results = [_result(wgm, host, w, wall / len(poses)) for w in range(len(poses))]
@@ -407,6 +415,24 @@ def _fork(wgm: WarpGraspModel, host: dict, w: int) -> mujoco_c.Fork | None:
     fingertip_midpoint=tips.mean(axis=0),
     finger_positions=host["fork_snap_finger_q"][w].copy(),
   )
+
+
+def progress_bar(description: str | None, nworld: int):
+  """A bar of finished worlds for one batch on stderr (None when description is None)."""
+  if description is None:
+    return None
+  import sys
+
+  from tqdm import tqdm
+
+  return tqdm(total=nworld, desc=description, unit="world", file=sys.stderr, leave=False)
+
+
+def advance(bar, finished: int) -> None:
+  """Moves `bar` to `finished` worlds (a re-run after an overflow starts it again from 0)."""
+  if bar is not None and finished != bar.n:
+    bar.n = finished
+    bar.refresh()
 
 
 def _seed_overflow(seed: mujoco.MjData, sizes: BufferSizes) -> int:
@@ -758,8 +784,11 @@ class _Batch:
       self._step(check=(k + 1) % CHECK_EVERY == 0)
 
   # -- host loop ------------------------------------------------------------------------------
-  def run(self, *, chunk_steps: int, capture_graph: bool) -> int:
-    """Runs until every world finished; returns the OR of all worlds' overflow bits."""
+  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> int:
+    """Runs until every world finished; returns the OR of all worlds' overflow bits.
+
+    bar: a tqdm bar of finished worlds, advanced at each chunk boundary (None: none).
+    """
     mjw.forward(self.m, self.d)
     self._sense()
     # a resumed world is mid-grasp: touching is expected, not an initial collision
@@ -783,7 +812,9 @@ class _Batch:
       overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
       if overflow & BUFFER_OVERFLOWS:
         return overflow
-      if np.all(self.ev["world_phase"].numpy() == kernels.WORLD_DONE):
+      finished = self.ev["world_phase"].numpy() == kernels.WORLD_DONE
+      advance(bar, int(np.count_nonzero(finished)))
+      if np.all(finished):
         return overflow
       if self.steps >= self.max_steps:
         raise SimulationError(f"worlds still running after {self.steps} steps, past every protocol time bound")

@@ -306,7 +306,7 @@ class _DirectionBatch:
       )
     wp.launch(kernels.tick_kernel, dim=1, inputs=[self.step_counter])
 
-  def run(self, *, chunk_steps: int, capture_graph: bool) -> int:
+  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> int:
     mjw.forward(self.m, self.d)
     graph = None
     while self.steps < self.max_steps:
@@ -326,7 +326,9 @@ class _DirectionBatch:
       overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
       if overflow & warp_backend.BUFFER_OVERFLOWS:
         return overflow
-      if np.all(self.done.numpy() != 0):
+      done = self.done.numpy() != 0
+      warp_backend.advance(bar, int(np.count_nonzero(done)))
+      if np.all(done):
         break
     return int(np.bitwise_or.reduce(self.d.overflow.numpy()))
 
@@ -347,6 +349,7 @@ def run_direction_batch(
   tolerance: float | None = None,
   device_states: warp_backend.DeviceStates | None = None,
   sources: np.ndarray | None = None,
+  progress: str | None = None,
 ) -> tuple[list[dict[int, DirectionResult]], DirectionBatchReport]:
   """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
 
@@ -355,7 +358,8 @@ def run_direction_batch(
   tolerance: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
   device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
   then seeded on the device (state forking, no host round trip) and `forks` supply only the
-  small per-fork data (hand pose, pivots, finger positions).
+  small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
+  worlds with this description (None: no bar).
   """
   if not forks:
     raise InputError("run_direction_batch needs at least one fork")
@@ -374,19 +378,25 @@ def run_direction_batch(
   sizes = sizes or warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
   started = wallclock.perf_counter()
   reruns = []
+  bar = warp_backend.progress_bar(progress, len(forks) * len(directions))
   for _ in range(warp_backend.MAX_RERUNS + 1):
+    warp_backend.advance(bar, 0)
     with wp.ScopedDevice(device):
       batch = _DirectionBatch(
         wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance,
         device_states=device_states, sources=sources,
       )
-      overflow = batch.run(chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph)
+      overflow = batch.run(
+        chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+      )
     if not overflow & warp_backend.BUFFER_OVERFLOWS:
       break
     reruns.append(int(overflow))
     sizes = sizes.grown(int(overflow), current_nnz=batch.d.njmax_nnz)
   else:
     raise SimulationError(f"MuJoCo Warp buffers still overflow (bits {overflow:#x}) in the {test.value} batch")
+  if bar is not None:
+    bar.close()
   wall = wallclock.perf_counter() - started
   results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
   report = DirectionBatchReport(
@@ -445,6 +455,7 @@ def reorient_forks(
   chunk_steps: int = 50,
   iterations: int | None = None,
   tolerance: float | None = None,
+  progress: bool = False,
 ) -> tuple[ForkSet, warp_backend.BatchReport | None]:
   """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
 
@@ -479,7 +490,7 @@ def reorient_forks(
   raised = warp_backend.simulate_pickup_batch(
     wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
     iterations=iterations, tolerance=tolerance, fork_delay=dynamic.fork_delay, resume=resume,
-    hold_time=dynamic.fork_delay,
+    hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None,
   )
   return ForkSet.of(raised, worlds, len(outcome.results)), raised.report
 
@@ -496,6 +507,7 @@ def run_battery_batch(
   chunk_steps: int = 50,
   iterations: int | None = None,
   tolerance: float | None = None,
+  progress: bool = False,
 ) -> tuple[
   list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]
 ]:
@@ -513,7 +525,7 @@ def run_battery_batch(
   from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
   simulated twice.
   directions: a subset of direction indices (tests); iterations, tolerance: as in
-  warp.simulate_pickup_batch.
+  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr.
   """
   tests = frozenset(tests)
   if not tests or not tests <= TESTS:
@@ -527,6 +539,7 @@ def run_battery_batch(
   outcome = warp_backend.simulate_pickup_batch(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
     fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
+    progress="squeeze + pickup" if progress else None,
   )
   results = outcome.results
   reports: dict[str, object] = {"pickup": outcome.report}
@@ -534,7 +547,7 @@ def run_battery_batch(
   if "reorient" in tests:
     forks["reorient"], report = reorient_forks(
       wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
-      iterations=iterations, tolerance=tolerance,
+      iterations=iterations, tolerance=tolerance, progress=progress,
     )
     if report is not None:
       reports["reorient_fork"] = report
@@ -548,7 +561,7 @@ def run_battery_batch(
     per_grasp, reports[name] = run_direction_batch(
       wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
-      device_states=fork_set.states, sources=fork_set.rows[grasps],
+      device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
     )
     for i, result in zip(grasps, per_grasp):
       runs[(i, name)] = result

@@ -6,7 +6,6 @@ the Warp model only (on the CPU MuJoCo Warp runs every M+K iteration, converged 
 
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from mjdefgrasp.mesh import io
 from mjdefgrasp.mesh.source import load_object
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig, SqueezeConfig
 from mjdefgrasp.scene.build import build_scene
-from mjdefgrasp.tetra.tetmesh import TetMesh, oriented
+from mjdefgrasp.tetra.tetmesh import structured_box
 
 wp = pytest.importorskip("warp")
 pytest.importorskip("mujoco_warp")
@@ -44,22 +43,8 @@ MEDIAN_RELATIVE_LIMIT = 0.10
 
 def box_object(folder, extents=(0.06, 0.03, 0.04), counts=(4, 3, 3)):
   """A structured tetrahedral box (Kuhn: 6 tets per cell), loaded through the normal path."""
-  axes = [np.linspace(-e / 2, e / 2, c) for e, c in zip(extents, counts)]
-  nodes = np.array(list(itertools.product(*axes)))
-  index = np.arange(len(nodes)).reshape(counts)
-  tets = []
-  for cell in itertools.product(*(range(c - 1) for c in counts)):
-    for order in itertools.permutations(range(3)):
-      corner = np.array(cell)
-      tet = [index[tuple(corner)]]
-      for axis in order:
-        corner = corner.copy()
-        corner[axis] += 1
-        tet.append(index[tuple(corner)])
-      tets.append(tet)
-  tets = oriented(nodes, np.array(tets))
   path = folder / "box.msh"
-  io.save_tetmesh(TetMesh(nodes=nodes, tets=tets), path)
+  io.save_tetmesh(structured_box(extents, counts), path)
   return load_object(path)
 
 

@@ -20,7 +20,6 @@ Usage: python tools/bench_warp.py [--json out.json] [--quick]
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import multiprocessing
 import os
@@ -67,25 +66,13 @@ from mjdefgrasp.mesh import io  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import build_scene  # noqa: E402
-from mjdefgrasp.tetra.tetmesh import TetMesh, oriented  # noqa: E402
+from mjdefgrasp.tetra.tetmesh import structured_box  # noqa: E402
 
 
 def box_scene(counts: tuple[int, int, int], folder: pathlib.Path):
-  axes = [np.linspace(-e / 2, e / 2, c) for e, c in zip(PRISM, counts)]
-  nodes = np.array(list(itertools.product(*axes)))
-  index = np.arange(len(nodes)).reshape(counts)
-  tets = []
-  for cell in itertools.product(*(range(c - 1) for c in counts)):
-    for order in itertools.permutations(range(3)):
-      corner = np.array(cell)
-      tet = [index[tuple(corner)]]
-      for axis in order:
-        corner = corner.copy()
-        corner[axis] += 1
-        tet.append(index[tuple(corner)])
-      tets.append(tet)
-  path = folder / f"box_{len(nodes)}.msh"
-  io.save_tetmesh(TetMesh(nodes=nodes, tets=oriented(nodes, np.array(tets))), path)
+  mesh = structured_box(PRISM, counts)
+  path = folder / f"box_{mesh.num_nodes}.msh"
+  io.save_tetmesh(mesh, path)
   return build_scene(load_object(path), Material(young=2e5))
 
 

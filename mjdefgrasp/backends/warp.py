@@ -507,6 +507,73 @@ def fork(model: mujoco.MjModel, seed: mujoco.MjData, d, sources: np.ndarray, siz
   return out
 
 
+class HandDrive:
+  """The hand on the device, shared by the pickup and direction batches: its task-space
+  controller (hand_control_kernel, the C backend's control.apply_hand_control) and the per-finger
+  contact reduction (finger_contacts_kernel, the C backend's sensing.finger_contacts).
+
+  target: the controller's per-world set points (pos, quat, linvel, angvel, linacc, angacc),
+  written by the batch; contacts: per world and finger, closing-axis force [N], count, point sum
+  [m], and whether the object touches the platform, rewritten by sense().
+  """
+
+  def __init__(self, model: mujoco.MjModel, gm: mujoco_c.GraspModel, nworld: int, pose_world: np.ndarray | None = None):
+    ids = self.ids = gm.hand
+    self.nworld, self.flex_id, self.platform_geom = nworld, gm.flex_id, gm.platform_geom
+    gains = control.HandGains()
+    self.gains = (
+      gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
+      gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,
+    )
+    bodies = hand_bodies(ids)
+    self.bodies = wp.array(bodies.astype(np.int32), dtype=int)
+    self.body_mass = wp.array(model.body_mass[bodies].astype(np.float32), dtype=float)
+    self.body_inertia = wp.array(model.body_inertia[bodies].astype(np.float32), dtype=wp.vec3)
+    self.hand_actuators = wp.array(ids.hand_actuators.astype(np.int32), dtype=int)
+    self.finger_geoms = wp.array(ids.finger_geoms.astype(np.int32), dtype=int)
+    vec = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.vec3)  # noqa: E731
+    zeros = np.zeros((nworld, 3))
+    pose = np.zeros((nworld, 7)) if pose_world is None else pose_world
+    self.target = dict(
+      pos=vec(pose[:, :3]), quat=wp.array(pose[:, 3:].astype(np.float32), dtype=wp.vec4), linvel=vec(zeros),
+      angvel=vec(zeros), linacc=vec(zeros), angacc=vec(zeros),
+    )
+    self.contacts = dict(
+      force=wp.zeros((nworld, 2), dtype=float), count=wp.zeros((nworld, 2), dtype=int),
+      point_sum=wp.zeros((nworld, 2), dtype=wp.vec3), on_platform=wp.zeros(nworld, dtype=int),
+    )
+
+  def control(self, d) -> None:
+    """Hand motor controls into d.ctrl from the target (kinematics of d must be current)."""
+    t = self.target
+    kp_lin, kd_lin, kp_ang, kd_ang = self.gains
+    wp.launch(
+      kernels.hand_control_kernel,
+      dim=self.nworld,
+      inputs=[
+        d.qpos, d.qvel, d.xipos, d.ximat, self.ids.free_qpos, self.ids.free_dof, self.bodies, self.body_mass,
+        self.body_inertia, kp_lin, kd_lin, kp_ang, kd_ang, t["pos"], t["quat"], t["linvel"], t["angvel"],
+        t["linacc"], t["angacc"], self.hand_actuators,
+      ],
+      outputs=[d.ctrl],
+    )
+
+  def sense(self, m, d) -> None:
+    """Rewrites `contacts` from d's contacts and constraint forces."""
+    c = self.contacts
+    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
+    wp.launch(
+      kernels.finger_contacts_kernel,
+      dim=d.naconmax,
+      inputs=[
+        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
+        d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
+        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.flex_id, self.platform_geom,
+      ],
+      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
+    )
+
+
 class _Batch:
   """One attempt: device buffers, the step sequence and the chunked loop (current Warp device)."""
 
@@ -558,30 +625,15 @@ class _Batch:
       self.pickup_params.hold_time = float(hold_time)
     self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
     self.iterations = int(self.m.opt.iterations)
-    gains = control.HandGains()
-    self.gains = (
-      gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
-      gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,
-    )
-    bodies = hand_bodies(ids)
     self.ids = ids
-    self.bodies = wp.array(bodies.astype(np.int32), dtype=int)
-    self.body_mass = wp.array(model.body_mass[bodies].astype(np.float32), dtype=float)
-    self.body_inertia = wp.array(model.body_inertia[bodies].astype(np.float32), dtype=wp.vec3)
-    self.hand_actuators = wp.array(ids.hand_actuators.astype(np.int32), dtype=int)
-    self.finger_geoms = wp.array(ids.finger_geoms.astype(np.int32), dtype=int)
+    self.hand = HandDrive(model, gm, n, poses_world)
+    self.target, self.contacts, self.finger_geoms = self.hand.target, self.hand.contacts, self.hand.finger_geoms
     self.finger_qpos = wp.vec2i(*map(int, ids.finger_qpos))
     self.finger_dof = wp.vec2i(*map(int, ids.finger_dofs))
     self.finger_actuator = wp.vec2i(*map(int, ids.finger_actuators))
     self.pad_sites = wp.vec2i(*map(int, ids.pad_sites))
 
     zero = np.zeros(n, dtype=np.float32)
-    vec = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=wp.vec3)  # noqa: E731
-    self.target = dict(
-      pos=vec(poses_world[:, :3]), quat=wp.array(poses_world[:, 3:].astype(np.float32), dtype=wp.vec4),
-      linvel=vec(np.zeros((n, 3))), angvel=vec(np.zeros((n, 3))), linacc=vec(np.zeros((n, 3))),
-      angacc=vec(np.zeros((n, 3))),
-    )
     self.target_force = wp.array(np.full(n, gm.target_force, dtype=np.float32), dtype=float)
     nan = np.full(n, np.nan, dtype=np.float32)
     ints = lambda: wp.zeros(n, dtype=int)  # noqa: E731
@@ -600,10 +652,6 @@ class _Batch:
       self.sq["filtered"].assign(f32(resume.squeezed.filtered[sel]))
       self.sq["integral"].assign(f32(resume.squeezed.integral[sel]))
       self.sq["ramp_from"].assign(f32(0.5 * np.asarray(resume.previous_target)))
-    self.contacts = dict(
-      force=floats2(), count=wp.zeros((n, 2), dtype=int), point_sum=wp.zeros((n, 2), dtype=wp.vec3),
-      on_platform=ints(),
-    )
     self.div = dict(nonfinite=ints(), speed=wp.array(zero), spread=wp.array(zero))
     self.ev = dict(
       world_phase=ints(), status=ints(), diverged=ints(), pickup_start=wp.array(nan),
@@ -640,22 +688,10 @@ class _Batch:
 
   # -- device steps ---------------------------------------------------------------------------
   def _sense(self) -> None:
-    m, d, c = self.m, self.d, self.contacts
-    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
-    wp.launch(
-      kernels.finger_contacts_kernel,
-      dim=d.naconmax,
-      inputs=[
-        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
-        d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
-        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.wgm.grasp.flex_id,
-        self.wgm.grasp.platform_geom,
-      ],
-      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
-    )
+    self.hand.sense(self.m, self.d)
 
   def _control(self) -> None:
-    m, d, sq, c, t = self.m, self.d, self.sq, self.contacts, self.target
+    m, d, sq, c = self.m, self.d, self.sq, self.contacts
     mjw.kinematics(m, d)  # the hand controller reads the bodies at the current qpos, as in C
     wp.launch(
       kernels.squeeze_kernel,
@@ -667,17 +703,7 @@ class _Batch:
       ],
       outputs=[d.ctrl],
     )
-    kp_lin, kd_lin, kp_ang, kd_ang = self.gains
-    wp.launch(
-      kernels.hand_control_kernel,
-      dim=self.nworld,
-      inputs=[
-        d.qpos, d.qvel, d.xipos, d.ximat, self.ids.free_qpos, self.ids.free_dof, self.bodies, self.body_mass,
-        self.body_inertia, kp_lin, kd_lin, kp_ang, kd_ang, t["pos"], t["quat"], t["linvel"], t["angvel"],
-        t["linacc"], t["angacc"], self.hand_actuators,
-      ],
-      outputs=[d.ctrl],
-    )
+    self.hand.control(d)
     wp.launch(
       kernels.platform_kernel,
       dim=self.nworld,

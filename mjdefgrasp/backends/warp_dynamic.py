@@ -42,8 +42,6 @@ from mjdefgrasp.backends import warp_kernels as kernels
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
 from mjdefgrasp.errors import InputError, SimulationError
-from mjdefgrasp.hand import control
-from mjdefgrasp.hand.control import hand_bodies
 from mjdefgrasp.hand.trajectory import jerk_profile, spin_profile
 from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.stress import stress_summary
@@ -214,29 +212,12 @@ class _DirectionBatch:
     self.table = wp.array(table.astype(np.float32), dtype=float)
     self.slots = len(dynamic.reorient.angles)
     self.grace = float(gm.protocol.pickup.contact_loss_grace)
-    self.target = dict(
-      pos=vec(np.zeros((n, 3))), quat=wp.zeros(n, dtype=wp.vec4), linvel=vec(np.zeros((n, 3))),
-      angvel=vec(np.zeros((n, 3))), linacc=vec(np.zeros((n, 3))), angacc=vec(np.zeros((n, 3))),
-    )
-    gains = control.HandGains()
-    self.gains = (
-      gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
-      gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,
-    )
-    bodies = hand_bodies(ids)
     self.ids = ids
-    self.bodies = wp.array(bodies.astype(np.int32), dtype=int)
-    self.body_mass = wp.array(cmodel.body_mass[bodies].astype(np.float32), dtype=float)
-    self.body_inertia = wp.array(cmodel.body_inertia[bodies].astype(np.float32), dtype=wp.vec3)
-    self.hand_actuators = wp.array(ids.hand_actuators.astype(np.int32), dtype=int)
-    self.finger_geoms = wp.array(ids.finger_geoms.astype(np.int32), dtype=int)
+    self.hand = warp_backend.HandDrive(cmodel, gm, n)  # its target is the trajectory kernel's output
+    self.target, self.contacts = self.hand.target, self.hand.contacts
     self.vert_start = int(cmodel.flex_vertadr[gm.flex_id])
     self.nvert = int(cmodel.flex_vertnum[gm.flex_id])
     self.step_counter = wp.zeros(1, dtype=int)
-    self.contacts = dict(
-      force=wp.zeros((n, 2), dtype=float), count=wp.zeros((n, 2), dtype=int),
-      point_sum=wp.zeros((n, 2), dtype=wp.vec3), on_platform=wp.zeros(n, dtype=int),
-    )
     self.done = wp.zeros(n, dtype=int)
     self.saturated = wp.zeros(n, dtype=int)
     self.iterations = int(self.m.opt.iterations)
@@ -264,28 +245,9 @@ class _DirectionBatch:
       inputs=[self.motion, self.table, self.step_counter, self.pose0_pos, self.pose0_quat, self.axis, self.pivot],
       outputs=[t["pos"], t["quat"], t["linvel"], t["angvel"], t["linacc"], t["angacc"]],
     )
-    kp_lin, kd_lin, kp_ang, kd_ang = self.gains
-    wp.launch(
-      kernels.hand_control_kernel, dim=self.nworld,
-      inputs=[
-        d.qpos, d.qvel, d.xipos, d.ximat, self.ids.free_qpos, self.ids.free_dof, self.bodies, self.body_mass,
-        self.body_inertia, kp_lin, kd_lin, kp_ang, kd_ang, t["pos"], t["quat"], t["linvel"], t["angvel"],
-        t["linacc"], t["angacc"], self.hand_actuators,
-      ],
-      outputs=[d.ctrl],
-    )
+    self.hand.control(d)
     mjw.step(m, d)
-    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
-    wp.launch(
-      kernels.finger_contacts_kernel, dim=d.naconmax,
-      inputs=[
-        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
-        d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
-        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.wgm.grasp.flex_id,
-        self.wgm.grasp.platform_geom,
-      ],
-      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
-    )
+    self.hand.sense(m, d)
     wp.launch(
       kernels.count_saturation_kernel, dim=self.nworld,
       inputs=[self.done, 1, d.solver_niter, self.iterations], outputs=[self.saturated],

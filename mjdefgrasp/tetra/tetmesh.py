@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 
 import numpy as np
 
@@ -88,3 +89,25 @@ def boundary_faces(tets: np.ndarray) -> np.ndarray:
   key = np.sort(faces, axis=1)
   _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
   return faces[counts[inverse.ravel()] == 1]
+
+
+def structured_box(extents: tuple[float, float, float], counts: tuple[int, int, int]) -> TetMesh:
+  """A box centred at the origin as a structured tetrahedral mesh (Kuhn: 6 tets per cell).
+
+  extents: edge lengths [m], shape (3,); counts: nodes per axis (≥ 2 each). Analytic test objects
+  and benchmark objects whose node count is exact and needs no mesher.
+  """
+  axes = [np.linspace(-e / 2, e / 2, c) for e, c in zip(extents, counts)]
+  nodes = np.array(list(itertools.product(*axes)))
+  index = np.arange(len(nodes)).reshape(counts)
+  tets = []
+  for cell in itertools.product(*(range(c - 1) for c in counts)):
+    for order in itertools.permutations(range(3)):
+      corner = np.array(cell)
+      tet = [index[tuple(corner)]]
+      for axis in order:
+        corner = corner.copy()
+        corner[axis] += 1
+        tet.append(index[tuple(corner)])
+      tets.append(tet)
+  return TetMesh(nodes=nodes, tets=oriented(nodes, np.array(tets)))

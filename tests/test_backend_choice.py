@@ -69,8 +69,9 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path, capsys):
 
   16 directions per dynamic test; one reorientation angle at twice the speed keeps Warp's CPU
   device to a few minutes; the per-test physics parity is in test_backend_warp_dynamic.py. Both
-  backends run the same 50-iteration solver cap. Measured (C, Warp): linear_instability 46.4,
-  46.4 m/s²; angular_instability 642.0, 641.1 rad/s²; deformation_controllability 0.291, 0.256 mm.
+  backends run the same 50-iteration solver cap. Measured (C, Warp; the test prints them):
+  linear_instability 46.4, 46.4 m/s²; angular_instability 642.0, 641.1 rad/s²;
+  deformation_controllability 0.291, 0.256 mm.
   """
   import h5py
 
@@ -96,6 +97,9 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path, capsys):
   for column in ("linear_instability", "angular_instability", "deformation_controllability", "stress_max"):
     assert np.isfinite(c[column][0]) and np.isfinite(w[column][0]), column
     assert np.isnan(c[column][1]) and np.isnan(w[column][1]), column
+  with capsys.disabled():  # the figures quoted in the docstring (pytest -s shows them)
+    for column in ("linear_instability", "angular_instability", "deformation_controllability"):
+      print(f"\n{column}: C {c[column][0]:.6g}, Warp {w[column][0]:.6g}", end="")
   for column in ("linear_instability", "angular_instability"):
     assert w[column][0] == pytest.approx(c[column][0], rel=0.15), column
   assert w.deformation_controllability[0] == pytest.approx(c.deformation_controllability[0], rel=0.3)

@@ -35,10 +35,11 @@ PER_DIRECTION_LIMIT = 0.40
 MEAN_LIMIT = 0.15
 # Reorientation (1.07 s of turning) is run at 200 solver iterations: at the 50 used elsewhere the
 # float32 solve leaves enough residual that the object creeps in the fingers and Warp's largest
-# deformation over these directions came out 50 % above C's (0.435 vs 0.291 mm, measured); at 200
-# it is 10 % (0.321 mm) and the per-angle values a median 7 % apart. C itself moves per angle by up
-# to 30 % when its fork is taken 1 ms later (its maximum by under 1 %), so 20 % bounds the maximum
-# (the deformation_controllability column) and the median per-angle difference.
+# deformation over these directions came out 50 % above C's (0.435 vs 0.291 mm); at 200 it is
+# 10 % (0.321 mm) and the per-angle values a median 7 % apart. C itself moves per angle by up to
+# 30 % when its fork is taken 1 ms later (its maximum by under 1 %), so 20 % bounds the maximum
+# (the deformation_controllability column) and the median per-angle difference. Figures from
+# `python tools/reorient_parity.py`; this test prints its own with pytest -s.
 REORIENT_ITERATIONS = 200
 REORIENT_DIRECTIONS = [4, 8]  # the two of DIRECTIONS with the largest deformation
 REORIENT_LIMIT = 0.20
@@ -176,6 +177,7 @@ def test_squeezed_capture_gives_mujoco_c_slip_force(prepared, reorient_forks):
       closing_axis=squeezed.closing_axis[w], mass=gm.mass, gravity=float(np.linalg.norm(gm.model.opt.gravity)),
       friction=gm.material.friction, target_force=gm.target_force, config=DYNAMIC.reorient,
     )
+    print(f"grasp {w}: F_slip C {c_force:.4f} N, Warp {w_force:.4f} N; contact points {len(squeezed.contact_points[w])}")
     assert w_force > gm.target_force  # the raised squeeze is a real raise on this box
     assert w_force == pytest.approx(c_force, rel=0.05)
   assert len(squeezed.contact_points[2]) == 0 and np.isnan(squeezed.time[2])  # the miss never squeezed
@@ -218,6 +220,8 @@ def test_reorientation_directions_match_mujoco_c(prepared, reorient_forks):
     assert wr.sim_time == pytest.approx(cr.sim_time, abs=2 * prepared.model.opt.timestep)
   c_def = np.array([r.deformation for r in c])
   w_def = np.array([w[0][k].deformation for k in REORIENT_DIRECTIONS])
+  print(f"deformation [mm] C {np.round(1e3 * c_def, 3).tolist()}, Warp {np.round(1e3 * w_def, 3).tolist()};"
+        f" median per-angle difference {np.median(np.abs(w_def - c_def) / c_def):.1%}")
   assert abs(w_def.max() - c_def.max()) <= REORIENT_LIMIT * c_def.max(), (c_def, w_def)
   assert np.median(np.abs(w_def - c_def) / c_def) <= REORIENT_LIMIT, (c_def, w_def)
 

@@ -84,16 +84,17 @@ def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 # -- MuJoCo C ---------------------------------------------------------------------------------
-_C_MODELS: dict = {}
+_C_MODEL: list = []  # the settled grasp model, handed to each worker once
+
+
+def _c_init(gm) -> None:
+  _C_MODEL[:] = [gm]
 
 
 def _c_worker(args) -> tuple[int, float]:
-  counts, steps, warmup = args
-  key = counts
-  if key not in _C_MODELS:
-    folder = pathlib.Path(tempfile.mkdtemp())
-    _C_MODELS[key] = mujoco_c.prepare(box_scene(counts, folder), ProtocolConfig())
-  gm = _C_MODELS[key]
+  """Steps one grasp in contact for `seconds` of wall time; returns (steps, seconds)."""
+  seconds, warmup = args
+  gm = _C_MODEL[0]
   run = mujoco_c.GraspRun(gm, grasp_poses(1, np.random.default_rng(0))[0] + np.r_[gm.offset, np.zeros(4)])
   run.data.qpos[gm.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
   mujoco.mj_forward(run.model, run.data)
@@ -101,32 +102,36 @@ def _c_worker(args) -> tuple[int, float]:
   for _ in range(warmup):
     run.step(contacts)
     contacts = run.contacts()
-  started = time.perf_counter()
-  for _ in range(steps):
-    run.step(contacts)
-    contacts = run.contacts()
-  return steps, time.perf_counter() - started
+  steps, started = 0, time.perf_counter()
+  while (elapsed := time.perf_counter() - started) < seconds:
+    for _ in range(10):
+      run.step(contacts)
+      contacts = run.contacts()
+    steps += 10
+  return steps, elapsed
 
 
-def bench_c(counts, *, steps: int, warmup: int, processes: int) -> float:
+def bench_c(gm, *, seconds: float, warmup: int, processes: int) -> float:
+  """MuJoCo C steps/s of one grasp per process, summed over `processes` concurrent processes."""
   if processes == 1:
-    done, seconds = _c_worker((counts, steps, warmup))
-    return done / seconds
-  with multiprocessing.get_context("spawn").Pool(processes) as pool:
-    outs = pool.map(_c_worker, [(counts, steps, warmup)] * processes)
-  # per-process rates summed: each process's own timed window, excluding its model setup
+    _c_init(gm)
+    done, elapsed = _c_worker((seconds, warmup))
+    return done / elapsed
+  with multiprocessing.get_context("spawn").Pool(processes, initializer=_c_init, initargs=(gm,)) as pool:
+    outs = pool.map(_c_worker, [(seconds, warmup)] * processes)
+  # per-process rates summed: each process's own timed window, excluding its start-up
   return sum(d / s for d, s in outs)
 
 
 # -- Warp -------------------------------------------------------------------------------------
-def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str) -> dict:
+def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str, tolerance: float | None = None) -> dict:
   with wp.ScopedDevice(device):
     poses = grasp_poses(nworld, np.random.default_rng(nworld))
     sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
     for _ in range(warp_backend.MAX_RERUNS + 1):
       wp.synchronize()
       base = wp.get_mempool_used_mem_current(device) if device == "cuda" else 0
-      batch = warp_backend._Batch(wgm, poses, sizes)
+      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance)
       qpos = batch.d.qpos.numpy()
       qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
       batch.d.qpos.assign(qpos)
@@ -142,8 +147,9 @@ def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str) 
       if device == "cuda":
         with wp.ScopedCapture() as capture:
           batch._chunk(steps)
-        wp.capture_launch(capture.graph)  # one untimed launch
-        wp.synchronize()
+        if nworld < 512:  # one untimed launch; at large batches the launch overhead is noise
+          wp.capture_launch(capture.graph)
+          wp.synchronize()
         started = time.perf_counter()
         wp.capture_launch(capture.graph)
         wp.synchronize()
@@ -154,7 +160,7 @@ def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str) 
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       peak = (wp.get_mempool_used_mem_high(device) - base) if device == "cuda" else 0
       return dict(
-        nworld=nworld, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
+        nworld=nworld, tolerance=tolerance, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
         buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
         mean_solver_iterations=float(batch.d.solver_niter.numpy().mean()),
         peak_memory_per_world=peak / nworld, sizes=vars(sizes).copy(),
@@ -169,13 +175,16 @@ def main() -> None:
   parser.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS))
   parser.add_argument("--steps", type=int, default=50, help="timed Warp steps (one CUDA graph)")
   parser.add_argument("--warmup", type=int, default=50, help="Warp steps before timing")
-  parser.add_argument("--c-steps", type=int, default=300)
+  parser.add_argument("--c-seconds", type=float, default=5.0, help="timed MuJoCo C wall time per process [s]")
+  parser.add_argument("--c-warmup", type=int, default=20, help="MuJoCo C steps before timing")
   parser.add_argument("--grasps", type=int, default=50, help="grasps of the four-test battery run (0: none)")
   parser.add_argument("--battery-objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS),
                       help="objects whose battery is run (default: every benchmarked object)")
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
   parser.add_argument("--iterations", type=int, default=None,
                       help="solver iteration cap of the battery run (default: the scene's; a low cap for CPU checks)")
+  parser.add_argument("--tolerance", type=lambda t: None if t == "scene" else float(t), nargs="+", default=[None],
+                      help="Warp solver tolerance(s) of the step and battery runs; 'scene' = the scene's (default)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.device == "cuda" and not warp_backend.cuda_available():
@@ -196,33 +205,36 @@ def main() -> None:
     scene = box_scene(counts, folder)
     nodes = scene.object.tet.num_nodes
     entry = dict(nodes=nodes, elements=scene.object.tet.num_elements)
-    one = bench_c(counts, steps=args.c_steps, warmup=200, processes=1)
-    cores = bench_c(counts, steps=args.c_steps, warmup=200, processes=os.cpu_count() or 1)
+    gm = mujoco_c.prepare(scene, ProtocolConfig())  # settled once, shared by both backends
+    one = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=1)
+    cores = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=os.cpu_count() or 1)
     entry["c_steps_per_s_one_core"], entry["c_steps_per_s_all_cores"] = one, cores
     print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()}")
-    wgm = warp_backend.prepare(scene, ProtocolConfig())
+    wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
     entry["warp"] = []
-    for nworld in args.nworld:
+    for nworld, tolerance in [(n, t) for n in args.nworld for t in args.tolerance]:
+      tol = "scene" if tolerance is None else f"{tolerance:g}"
       try:
-        row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device)
+        row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance)
       except RuntimeError as error:  # CUDA out of memory and the like: recorded, not hidden
-        row = dict(nworld=nworld, error=str(error).splitlines()[0])
-        print(f"  nworld {nworld:5d}: {row['error']}")
+        row = dict(nworld=nworld, tolerance=tolerance, error=str(error).splitlines()[0])
+        print(f"  nworld {nworld:5d} tolerance {tol}: {row['error']}")
         entry["warp"].append(row)
         continue
       row["ratio_to_c_one_core"] = row["world_steps_per_s"] / one
       entry["warp"].append(row)
       print(
-        f"  nworld {nworld:5d}: {row['world_steps_per_s']:9.0f} world-steps/s = {row['ratio_to_c_one_core']:6.1f}x one C core"
+        f"  nworld {nworld:5d} tolerance {tol:>5s}: {row['world_steps_per_s']:9.0f} world-steps/s = {row['ratio_to_c_one_core']:6.1f}x one C core"
         f" (goal {GOAL_RATIO:g}x); {row['peak_memory_per_world'] / 2**20:7.2f} MiB/world;"
         f" solver iterations {row['mean_solver_iterations']:.0f}{'; ITERATION CAP HIT' if row['iteration_cap_hit'] else ''}"
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
-    if args.grasps and name in args.battery_objects:
+    for tolerance in args.tolerance if args.grasps and name in args.battery_objects else []:
+      tol = "scene" if tolerance is None else f"{tolerance:g}"
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       started = time.perf_counter()
       results, runs, reports = warp_dynamic.run_battery_batch(
-        wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations,
+        wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations, tolerance=tolerance,
       )
       battery = time.perf_counter() - started
       statuses = {}
@@ -234,11 +246,11 @@ def main() -> None:
         for key, rep in reports.items()
       }
       units = STUDY["objects"] * STUDY["moduli"]
-      entry["battery"] = dict(
-        grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+      entry.setdefault("battery", []).append(dict(
+        tolerance=tolerance, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
         peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
-      )
-      print(f"  four-test battery of {args.grasps} grasps, measured: {battery:.1f} s wall ({statuses})")
+      ))
+      print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
       for key, ph in phases.items():
         print(
           f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"

@@ -1,29 +1,62 @@
 #!/usr/bin/env bash
-# The GPU machine's measurements, one stage per device call (each fits the 10-minute call limit
-# once MuJoCo Warp's kernels are compiled; the first CUDA run compiles them for ~6 min, so run
-# `warm` first and keep the machine warm between calls). Figures go to $OUT/<stage>.json and the
-# log to $OUT/<stage>.log.
+# The GPU machine's measurements. Stages run in the order given, several per device call where
+# they fit its 10-minute limit; figures go to $OUT/<stage>.json, logs to $OUT/<stage>.log.
 #
-#   bash tools/gpu_session.sh warm      # compile every kernel: quick bench, both objects, 2 worlds
-#   bash tools/gpu_session.sh steps     # world-steps/s at 1..8192 worlds, 300- and 2,000-node boxes
-#   bash tools/gpu_session.sh battery [N]  # the four-test battery of N (50) grasps on Warp, box300;
-#                                       # estimated ~10 min on an H100 for 50: killed at 570 s so the
-#                                       # log still comes back (then run N=25 and say so)
-#   bash tools/gpu_session.sh parity    # 50 prism grasps, pickup, Warp vs MuJoCo C on all cores
-#   bash tools/gpu_session.sh plugin    # co-rotational cost ratio, C and Warp
-set -euo pipefail
+#   bash tools/gpu_session.sh plugin steps300  # co-rotational cost ratio (C and Warp); world-steps/s at
+#                                              # 1..8192 worlds, 300-node box, C one/all cores
+#   bash tools/gpu_session.sh steps2000      # the same for the 2,000-node box, and 50 x 16 worlds' memory
+#   bash tools/gpu_session.sh parity         # 50 prism grasps, pickup, Warp (tolerances $PARITY_TOLERANCES,
+#                                            # default "1e-4 scene") vs MuJoCo C (C from .parity/prism50
+#                                            # when that folder came along: see tools/parity_warp.py)
+#   BATTERY_GRASPS=50 BATTERY_TOLERANCE=1e-4 bash tools/gpu_session.sh battery  # four-test battery, box300
+#   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
+#   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
+#
+# Kernels: the first CUDA run compiles MuJoCo Warp's kernels, ~6 min on this machine. The archive
+# made on any machine by `python tools/warp_aot.py` (NVRTC needs no GPU) replaces that; each stage
+# prints how many modules were loaded from the cache and how many still had to be compiled.
+set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-stage=${1:?usage: gpu_session.sh warm|steps|battery|parity|plugin}
-run() { python3 "$@" 2>&1 | grep -v "^Module .* load on device" | tee "$OUT/$stage.log"; }
-case "$stage" in
-  warm) run tools/bench_warp.py --nworld 2 --grasps 0 --c-steps 20 --json "$OUT/warm.json" ;;
-  steps) run tools/bench_warp.py --nworld 1 64 512 2048 8192 --grasps 0 --json "$OUT/steps.json" ;;
-  battery) timeout 570 python3 tools/bench_warp.py --objects box300 --nworld 64 --grasps "${2:-50}" --json "$OUT/battery.json" 2>&1 \
-             | grep -v "^Module .* load on device" | tee "$OUT/$stage.log" ;;
-  parity) run tools/parity_warp.py --grasps 50 --tests pickup --json "$OUT/parity.json" ;;
-  plugin) run tools/bench_plugin.py --nworld 1024 --json "$OUT/plugin.json" ;;
-  *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
-esac
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh warm|plugin|steps|parity|battery ..." >&2; exit 2; }
+
+
+# Warp prints one line per module load; they go to a side file and are summed up per stage.
+run() {
+  local stage=$1 limit=$2; shift 2
+  local started=$SECONDS
+  timeout "$limit" python3 "$@" 2>&1 | tee "$OUT/$stage.full.log" | grep --line-buffered -v "^Module .* load on device" | tee "$OUT/$stage.log"
+  local rc=${PIPESTATUS[0]}
+  grep "^Module .* load on device" "$OUT/$stage.full.log" > "$OUT/$stage.modules.log"
+  rm -f "$OUT/$stage.full.log"
+  awk -v stage="$stage" '/\(compiled\)/ {n++; ms += $(NF-2)} /\(cached\)/ {c++}
+    END {printf "[%s] kernel modules: %d from the cache, %d compiled (%.0f s)\n", stage, c, n, ms / 1000}' "$OUT/$stage.modules.log"
+  echo "[$stage] exit $rc after $((SECONDS - started)) s"
+}
+
+for stage in "$@"; do
+  case "$stage" in
+    aot)  # Warp's own cache location rule (WARP_CACHE_PATH, else the user cache folder)
+      cache=${WARP_CACHE_PATH:-$HOME/.cache/warp}
+      mkdir -p "$cache" && tar -xJf .warpaot/kernels-sm90.tar.xz -C "$cache" || exit 1
+      echo "kernel cache: $(ls "$cache"/*/ | wc -l) modules in $cache" ;;
+    warm) run warm 590 tools/bench_warp.py --nworld 2 --grasps 0 --c-seconds 1 --json "$OUT/warm.json" ;;
+    plugin) run plugin 300 tools/bench_plugin.py --nworld 1024 --json "$OUT/plugin.json" ;;
+    # world-steps/s: 20 timed steps in one CUDA graph after 10 eager ones, per nworld (a 2,000-node
+    # box at 8,192 worlds is ~150 s of stepping); the looser Warp tolerance on the 300-node box
+    steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
+                --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
+    steps2000) run steps2000 570 tools/bench_warp.py --objects box2000 --nworld 1 64 512 2048 8192 \
+                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
+    parity)
+      c_dir=(); [ -d .parity/prism50 ] && c_dir=(--c-dir .parity/prism50)
+      run parity 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance ${PARITY_TOLERANCES:-1e-4 scene} \
+        --json "$OUT/parity.json" ;;
+    # killed short of the 10-minute call limit so the log still comes back
+    battery) run battery 570 tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
+               --tolerance ${BATTERY_TOLERANCE:-1e-4} --c-seconds 1 --json "$OUT/battery.json" ;;
+    *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
+  esac
+done

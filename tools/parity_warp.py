@@ -9,6 +9,13 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
   PYTHONPATH=. python tools/parity_warp.py [--object prism] [--young 2e5] [--grasps 50]
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
+      [--warp-tolerance scene 1e-4]         (one Warp run per solver tolerance, each against C)
+
+The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` samples the grasps into
+DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
+along) evaluates the same grasp file, so `evaluate` finds every C grasp finished and resumes
+instead of re-simulating, and only the Warp side runs. MuJoCo C is deterministic, so the C figures
+do not depend on which x86-64 machine produced them; their wall time does, and is then not quoted.
 """
 
 from __future__ import annotations
@@ -26,7 +33,11 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from mjdefgrasp.api import evaluate  # noqa: E402
+from mjdefgrasp.api import evaluate, grasp_candidates  # noqa: E402
+from mjdefgrasp.grasps.io import save_grasps  # noqa: E402
+from mjdefgrasp.material import Material  # noqa: E402
+from mjdefgrasp.mesh.source import load_object  # noqa: E402
+from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
 from mjdefgrasp.dataset import schema  # noqa: E402
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import SceneConfig  # noqa: E402
@@ -47,6 +58,10 @@ def relative_differences(c: np.ndarray, w: np.ndarray) -> np.ndarray:
   return np.abs(c[both] - w[both]) / np.maximum(np.maximum(np.abs(c[both]), np.abs(w[both])), floor)
 
 
+def _tolerance(text: str) -> float | None:
+  return None if text == "scene" else float(text)
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--object", default="prism")
@@ -60,21 +75,62 @@ def main() -> None:
   parser.add_argument("--iterations", type=int, default=None,
                       help="solver iteration cap of both runs (default: the scene's; a low cap for CPU checks)")
   parser.add_argument("--hold-time", type=float, default=None, help="pickup hold [s] (default: the paper's)")
+  parser.add_argument("--c-dir", type=pathlib.Path, default=None,
+                      help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
+  parser.add_argument("--warp-tolerance", type=_tolerance, nargs="+", default=[None],
+                      help="Warp solver tolerance(s), one Warp run each; 'scene' = the scene's (default)")
+  parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
   args = parser.parse_args()
+  if args.c_only and args.c_dir is None:
+    parser.error("--c-only needs --c-dir")
 
-  folder = pathlib.Path(tempfile.mkdtemp(prefix="parity-"))
-  common = dict(young=args.young, grasps=args.grasps, tests=args.tests, seed=args.seed, progress=True)
+  folder = args.c_dir or pathlib.Path(tempfile.mkdtemp(prefix="parity-"))
+  grasps = args.grasps
+  if args.c_dir is not None:
+    grasp_file = folder / "grasps.npy"
+    if not grasp_file.exists():
+      folder.mkdir(parents=True, exist_ok=True)
+      obj = load_object(args.object, tetra=TetraConfig())
+      save_grasps(grasp_candidates(obj, grasps=args.grasps, friction=Material().friction, seed=args.seed), grasp_file)
+    grasps = grasp_file
+  common = dict(young=args.young, grasps=grasps, tests=args.tests, seed=args.seed, progress=True)
   if args.iterations is not None:
     common["scene_config"] = SceneConfig(iterations=args.iterations)
   if args.hold_time is not None:
     common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
+  c_reused = args.c_dir is not None and (folder / "c" / "results.parquet").exists()
   started = time.perf_counter()
   c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
-  started = time.perf_counter()
-  w = evaluate(args.object, out=folder / "w", backend="warp", device=args.device, **common)
-  w_wall = time.perf_counter() - started
+  if args.c_only:
+    print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
+    return
+  c_where = f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
+  print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
+  runs = []
+  for tolerance in args.warp_tolerance:
+    started = time.perf_counter()
+    label = "scene" if tolerance is None else f"{tolerance:g}"
+    w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance, **common)
+    row = compare(c, w)
+    row.update(warp_tolerance=tolerance, warp_wall_s=time.perf_counter() - started)
+    runs.append(row)
+    print(f"\n  Warp solver tolerance {label}: {row['warp_wall_s']:.1f} s wall")
+    print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
+          f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
+    for name, col in row["per_column"].items():
+      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps")
+    print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
+    if args.json:  # after each run, so a run cut short keeps the ones before
+      args.json.write_text(json.dumps(dict(
+        object=args.object, young=args.young, grasps=args.grasps, tests=args.tests, device=args.device,
+        c_wall_s=None if c_reused else c_wall, c_reused=c_reused, runs=runs,
+      ), indent=2, default=float))
+      print(f"wrote {args.json}")
 
+
+def compare(c, w) -> dict:
+  """The issue's parity criteria of one Warp table against the C table (same grasps, same order)."""
   same_status = float(np.mean(c.status.to_numpy() == w.status.to_numpy()))
   cs, ws = c.pickup_success.to_numpy(dtype=float), w.pickup_success.to_numpy(dtype=float)
   same_success = float(np.mean((cs == ws) | (np.isnan(cs) & np.isnan(ws))))
@@ -86,20 +142,8 @@ def main() -> None:
       per_column[name] = dict(median=float(np.median(diffs)), grasps=int(len(diffs)))
       pooled.append(diffs)
   overall = float(np.median(np.concatenate(pooled))) if pooled else float("nan")
-
-  print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}")
-  print(f"  wall: MuJoCo C {c_wall:.1f} s on {args.jobs} processes, Warp {w_wall:.1f} s")
-  print(f"  same status {100 * same_status:.0f} %, same pickup_success {100 * same_success:.0f} % (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
-  for name, row in per_column.items():
-    print(f"    {name:28s} median relative difference {100 * row['median']:6.2f} % over {row['grasps']} grasps")
-  print(f"  all columns: median relative difference {100 * overall:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
-  if args.json:
-    args.json.write_text(json.dumps(dict(
-      object=args.object, young=args.young, grasps=args.grasps, tests=args.tests, device=args.device,
-      c_wall_s=c_wall, warp_wall_s=w_wall, same_status=same_status, same_pickup_success=same_success,
-      per_column=per_column, median_relative=overall,
-    ), indent=2))
-    print(f"wrote {args.json}")
+  return dict(same_status=same_status, same_pickup_success=same_success, per_column=per_column, median_relative=overall,
+              statuses_c=c.status.value_counts().to_dict(), statuses_warp=w.status.value_counts().to_dict())
 
 
 if __name__ == "__main__":

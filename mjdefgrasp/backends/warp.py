@@ -167,11 +167,14 @@ class WarpGraspModel:
   settled_contacts: int
 
 
-def prepare(scene: Scene, protocol: ProtocolConfig) -> WarpGraspModel:
-  """Settles the object on MuJoCo C (shared by all grasps) and compiles the Warp model."""
+def prepare(scene: Scene, protocol: ProtocolConfig, *, grasp_model: mujoco_c.GraspModel | None = None) -> WarpGraspModel:
+  """Settles the object on MuJoCo C (shared by all grasps) and compiles the Warp model.
+
+  grasp_model: the scene's `mujoco_c.prepare` result, when the caller has it (skips the settle).
+  """
   if scene.material.model is ElasticModel.RIGID:
     raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco_c for rigid")
-  gm = mujoco_c.prepare(scene, protocol)
+  gm = grasp_model if grasp_model is not None else mujoco_c.prepare(scene, protocol)
   spec = load_spec(scene)
   attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
   warp_passive.strip_for_warp(spec)

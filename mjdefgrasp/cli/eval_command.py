@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     help="mujoco (MuJoCo C, default), warp (MuJoCo Warp: grasps and grasp x direction as worlds of batches) or auto (Warp when CUDA exists)",
   )
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"], help="Warp device (default cuda)")
+  parser.add_argument(
+    "--warp-tolerance", type=float, default=None,
+    help="constraint-solver tolerance on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
+  )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
@@ -75,6 +79,7 @@ def run(args) -> int:
     protocol=protocol,
     backend=args.backend,
     device=args.device,
+    warp_tolerance=args.warp_tolerance,
     progress=not args.quiet,
   )
   print(summary(table))

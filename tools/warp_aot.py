@@ -1,0 +1,131 @@
+"""Compile the CUDA kernels of the GPU session ahead of time, on this machine, for Hopper (sm_90).
+
+MuJoCo Warp builds most kernels lazily, specialised on the model, and the first CUDA run compiles
+them all with NVRTC one after another: about 6 minutes of the GPU machine's time (one flex
+narrow-phase module alone took 215 s), a fifth of a session's device budget. NVRTC needs no GPU,
+so this tool runs the models of `tools/gpu_session.sh` a few steps on Warp's CPU device (which
+creates every kernel the same way CUDA would), then compiles each loaded Warp module for sm_90
+into `.warpaot/kernels-sm90.tar.xz` (~2 MB: cubins compress well), which travels to the GPU machine
+(`carry: [".warpaot"]`) where `gpu_session.sh aot` unpacks it into Warp's kernel cache. Kernels the CPU path does not create (a few CUDA-only variants)
+are still compiled there, on first use; `gpu_session.sh` prints how many modules came from the
+cache and how many were compiled.
+
+  PYTHONPATH=. python tools/warp_aot.py [--out .warpaot] [--arch 90]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import pathlib
+import shutil
+import sys
+import tarfile
+import tempfile
+import time
+
+import mujoco
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import warp as wp  # noqa: E402
+
+import mujoco_warp as mjw  # noqa: E402
+
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_dynamic  # noqa: E402,F401  (its kernels are compiled too)
+from mjdefgrasp.elasticity import warp_passive  # noqa: E402
+from mjdefgrasp.material import Material  # noqa: E402
+from mjdefgrasp.mesh.source import load_object  # noqa: E402
+from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
+from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
+from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
+
+
+def _load_tool(name: str):
+  spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def _exercise_grasp_models(folder: pathlib.Path) -> None:
+  """The step, forward and kinematics kernels of every grasp model the GPU session simulates."""
+  bench = _load_tool("bench_warp")
+  scenes = [bench.box_scene(counts, folder) for counts in bench.OBJECTS.values()]
+  # the parity run's prism at 2e5 Pa, built as `evaluate` builds it
+  scenes.append(build_scene(load_object("prism", tetra=TetraConfig()), Material(young=2e5), config=SceneConfig()))
+  for scene in scenes:
+    wgm = warp_backend.prepare(scene, ProtocolConfig())
+    step = warp_backend.CHECK_EVERY
+    bench.bench_warp_steps(wgm, 2, steps=step, warmup=step, device="cpu")
+    for test in warp_dynamic.DynamicTest:  # the direction batches' model copies
+      cmodel = warp_dynamic._conditions_model(wgm.model, wgm.grasp, test)
+      m = mjw.put_model(cmodel)
+      warp_passive.install_warp_passive(m, cmodel, wgm.grasp.material, flex_name=warp_dynamic.FLEX_NAME)
+      d = warp_backend.put_batch(cmodel, wgm.settled, 2, warp_backend.buffer_sizes(cmodel, settled_contacts=wgm.settled_contacts))
+      mjw.kinematics(m, d)
+      mjw.forward(m, d)
+      mjw.step(m, d)
+
+
+def _exercise_plugin_bench() -> None:
+  """The native-StVK and co-rotational cube of `tools/bench_plugin.py`."""
+  plugin_bench = _load_tool("bench_plugin")
+  material = Material()
+  for with_callback in (False, True):
+    spec = mujoco.MjSpec.from_string(plugin_bench._xml(material))
+    bindings = warp_passive.strip_for_warp(spec)
+    m = spec.compile()
+    mw = mjw.put_model(m)
+    if with_callback:
+      warp_passive.install_warp_passive(mw, m, bindings[0].material(), flex_name="object")
+    dw = mjw.put_data(m, mujoco.MjData(m), nworld=2, nconmax=200, njmax=1200)
+    mjw.step(mw, dw)
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--out", type=pathlib.Path, default=ROOT / ".warpaot")
+  parser.add_argument("--arch", type=int, default=90, help="CUDA compute capability (90: H100 and H200)")
+  args = parser.parse_args()
+  wp.config.quiet = True
+  wp.init()
+  started = time.perf_counter()
+  with wp.ScopedDevice("cpu"), tempfile.TemporaryDirectory() as tmp:
+    _exercise_grasp_models(pathlib.Path(tmp))
+    _exercise_plugin_bench()
+  print(f"models exercised on the CPU device in {time.perf_counter() - started:.0f} s")
+
+  cache = pathlib.Path(wp.config.kernel_cache_dir)
+  staging = pathlib.Path(tempfile.mkdtemp())
+  target = staging / cache.name  # Warp's version folder, as in the kernel cache
+  target.mkdir(parents=True)
+  modules = [m for m in wp._src.context.user_modules.values() if m.kernels]
+  compiled = 0
+  for i, module in enumerate(modules, 1):
+    try:
+      paths = wp.compile_aot_module(module, arch=args.arch, use_ptx=False)
+    except RuntimeError as error:  # a generic kernel without overloads and the like: compiled there
+      print(f"  skipped {module.name}: {str(error).splitlines()[0]}")
+      continue
+    for path in paths:
+      folder = target / path.parent.name
+      folder.mkdir(exist_ok=True)
+      for file in path.parent.iterdir():
+        if file.suffix in (".meta", ".cubin") and f".sm{args.arch}" in file.name or file.suffix == ".meta":
+          shutil.copy2(file, folder / file.name)
+    compiled += 1
+    print(f"\r  {i}/{len(modules)} modules compiled for sm_{args.arch} ({time.perf_counter() - started:.0f} s)", end="")
+  args.out.mkdir(parents=True, exist_ok=True)
+  archive = args.out / f"kernels-sm{args.arch}.tar.xz"
+  with tarfile.open(archive, "w:xz") as tar:
+    tar.add(target, arcname=cache.name)
+  shutil.rmtree(staging)
+  print(f"\n{compiled} modules for sm_{args.arch} in {archive} ({archive.stat().st_size / 2**20:.1f} MiB)")
+
+
+if __name__ == "__main__":
+  main()

@@ -118,3 +118,12 @@ def test_console_script_exit_code_without_traceback(tmp_path):
   assert proc.returncode == 2
   assert "Traceback" not in proc.stderr
   assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("value", ["0", "-1e-4"])
+def test_bad_warp_tolerance(tmp_path, capsys, value):
+  code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--warp-tolerance={value}",
+                            "--out", str(tmp_path / "out"), "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and "warp-tolerance" in err[0], err
+  assert not (tmp_path / "out" / "results.parquet").exists()

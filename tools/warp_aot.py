@@ -5,10 +5,13 @@ them all with NVRTC one after another: about 6 minutes of the GPU machine's time
 narrow-phase module alone took 215 s), a fifth of a session's device budget. NVRTC needs no GPU,
 so this tool runs the models of `tools/gpu_session.sh` a few steps on Warp's CPU device (which
 creates every kernel the same way CUDA would), then compiles each loaded Warp module for sm_90
-into `.warpaot/kernels-sm90.tar.xz` (~2 MB: cubins compress well), which travels to the GPU machine
-(`carry: [".warpaot"]`) where `gpu_session.sh aot` unpacks it into Warp's kernel cache. Kernels the CPU path does not create (a few CUDA-only variants)
-are still compiled there, on first use; `gpu_session.sh` prints how many modules came from the
-cache and how many were compiled.
+into `.warpaot/kernels-sm90.tar.xz` (~2 MB: cubins compress well). It travels to the GPU machine
+(`carry: [".warpaot"]`), where `gpu_session.sh aot` unpacks it into Warp's kernel cache. The few
+CUDA-only kernel variants the CPU path does not create are compiled there on first use;
+`gpu_session.sh` prints how many modules came from the cache and how many were compiled. Warp
+names each module by a hash of its source, so after a change to any Warp kernel (ours, or a new
+MuJoCo Warp) the stale entries are simply not used: re-run this tool before the next GPU session,
+or those modules compile there.
 
   PYTHONPATH=. python tools/warp_aot.py [--out .warpaot] [--arch 90]
 """

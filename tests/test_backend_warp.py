@@ -6,7 +6,6 @@ the Warp model only (on the CPU MuJoCo Warp runs every M+K iteration, converged 
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 

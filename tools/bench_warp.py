@@ -83,6 +83,15 @@ def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
   return np.column_stack([x, np.zeros(n), z, np.tile(TOP_DOWN, (n, 1))])
 
 
+def tolerance_arg(text: str) -> float | None:
+  """A --tolerance value: 'scene' (None: the scene's) or a number."""
+  return None if text == "scene" else float(text)
+
+
+def tolerance_label(tolerance: float | None) -> str:
+  return "scene" if tolerance is None else f"{tolerance:g}"
+
+
 # -- MuJoCo C ---------------------------------------------------------------------------------
 _C_MODEL: list = []  # the settled grasp model, handed to each worker once
 
@@ -183,7 +192,7 @@ def main() -> None:
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
   parser.add_argument("--iterations", type=int, default=None,
                       help="solver iteration cap of the battery run (default: the scene's; a low cap for CPU checks)")
-  parser.add_argument("--tolerance", type=lambda t: None if t == "scene" else float(t), nargs="+", default=[None],
+  parser.add_argument("--tolerance", type=tolerance_arg, nargs="+", default=[None],
                       help="Warp solver tolerance(s) of the step and battery runs; 'scene' = the scene's (default)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
@@ -213,7 +222,7 @@ def main() -> None:
     wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
     entry["warp"] = []
     for nworld, tolerance in [(n, t) for n in args.nworld for t in args.tolerance]:
-      tol = "scene" if tolerance is None else f"{tolerance:g}"
+      tol = tolerance_label(tolerance)
       try:
         row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance)
       except RuntimeError as error:  # CUDA out of memory and the like: recorded, not hidden
@@ -230,7 +239,7 @@ def main() -> None:
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
     for tolerance in args.tolerance if args.grasps and name in args.battery_objects else []:
-      tol = "scene" if tolerance is None else f"{tolerance:g}"
+      tol = tolerance_label(tolerance)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       started = time.perf_counter()
       results, runs, reports = warp_dynamic.run_battery_batch(

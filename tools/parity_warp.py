@@ -13,9 +13,10 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
 
 The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` samples the grasps into
 DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
-along) evaluates the same grasp file, so `evaluate` finds every C grasp finished and resumes
-instead of re-simulating, and only the Warp side runs. MuJoCo C is deterministic, so the C figures
-do not depend on which x86-64 machine produced them; their wall time does, and is then not quoted.
+along) evaluates the same grasp file, and where `evaluate` finds the run's configuration hash
+unchanged it resumes every finished C grasp instead of re-simulating, so only the Warp side runs
+(the C wall time is then not quoted). Where the hash differs on the other machine (seen once on the
+GPU host, see the README), C is simulated again there and the comparison is a same-machine one.
 """
 
 from __future__ import annotations

@@ -31,14 +31,13 @@ import mujoco
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 import warp as wp  # noqa: E402
 
 import mujoco_warp as mjw  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
-from mjdefgrasp.backends import warp_dynamic  # noqa: E402,F401  (its kernels are compiled too)
+from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 from mjdefgrasp.elasticity import warp_passive  # noqa: E402
 from mjdefgrasp.material import Material  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
@@ -118,7 +117,7 @@ def main() -> None:
       folder = target / path.parent.name
       folder.mkdir(exist_ok=True)
       for file in path.parent.iterdir():
-        if file.suffix in (".meta", ".cubin") and f".sm{args.arch}" in file.name or file.suffix == ".meta":
+        if file.suffix == ".meta" or (file.suffix == ".cubin" and f".sm{args.arch}" in file.name):
           shutil.copy2(file, folder / file.name)
     compiled += 1
     print(f"\r  {i}/{len(modules)} modules compiled for sm_{args.arch} ({time.perf_counter() - started:.0f} s)", end="")

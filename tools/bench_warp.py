@@ -100,8 +100,8 @@ def _c_init(gm) -> None:
   _C_MODEL[:] = [gm]
 
 
-def _c_worker(args) -> tuple[int, float]:
-  """Steps one grasp in contact for `seconds` of wall time; returns (steps, seconds)."""
+def _c_worker(args) -> tuple[int, float, int]:
+  """Steps one grasp in contact for `seconds` of wall time; returns (steps, seconds, solver iterations)."""
   seconds, warmup = args
   gm = _C_MODEL[0]
   run = mujoco_c.GraspRun(gm, grasp_poses(1, np.random.default_rng(0))[0] + np.r_[gm.offset, np.zeros(4)])
@@ -111,25 +111,27 @@ def _c_worker(args) -> tuple[int, float]:
   for _ in range(warmup):
     run.step(contacts)
     contacts = run.contacts()
-  steps, started = 0, time.perf_counter()
+  steps, iterations, started = 0, 0, time.perf_counter()
   while (elapsed := time.perf_counter() - started) < seconds:
     for _ in range(10):
       run.step(contacts)
       contacts = run.contacts()
+      iterations += int(run.data.solver_niter[0])
     steps += 10
-  return steps, elapsed
+  return steps, elapsed, iterations
 
 
-def bench_c(gm, *, seconds: float, warmup: int, processes: int) -> float:
-  """MuJoCo C steps/s of one grasp per process, summed over `processes` concurrent processes."""
+def bench_c(gm, *, seconds: float, warmup: int, processes: int) -> tuple[float, float]:
+  """MuJoCo C steps/s of one grasp per process, summed over `processes` concurrent processes,
+  and the mean solver iterations per step."""
   if processes == 1:
     _c_init(gm)
-    done, elapsed = _c_worker((seconds, warmup))
-    return done / elapsed
-  with multiprocessing.get_context("spawn").Pool(processes, initializer=_c_init, initargs=(gm,)) as pool:
-    outs = pool.map(_c_worker, [(seconds, warmup)] * processes)
+    outs = [_c_worker((seconds, warmup))]
+  else:
+    with multiprocessing.get_context("spawn").Pool(processes, initializer=_c_init, initargs=(gm,)) as pool:
+      outs = pool.map(_c_worker, [(seconds, warmup)] * processes)
   # per-process rates summed: each process's own timed window, excluding its start-up
-  return sum(d / s for d, s in outs)
+  return sum(d / s for d, s, _ in outs), sum(i for *_, i in outs) / sum(d for d, *_ in outs)
 
 
 # -- Warp -------------------------------------------------------------------------------------
@@ -215,10 +217,12 @@ def main() -> None:
     nodes = scene.object.tet.num_nodes
     entry = dict(nodes=nodes, elements=scene.object.tet.num_elements)
     gm = mujoco_c.prepare(scene, ProtocolConfig())  # settled once, shared by both backends
-    one = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=1)
-    cores = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=os.cpu_count() or 1)
+    one, c_iterations = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=1)
+    cores, _ = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=os.cpu_count() or 1)
     entry["c_steps_per_s_one_core"], entry["c_steps_per_s_all_cores"] = one, cores
-    print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()}")
+    entry["c_mean_solver_iterations"] = c_iterations
+    print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()};"
+          f" solver iterations {c_iterations:.0f} per step")
     wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
     entry["warp"] = []
     for nworld, tolerance in [(n, t) for n in args.nworld for t in args.tolerance]:

@@ -10,6 +10,7 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
       [--warp-tolerance scene 1e-4]         (one Warp run per solver tolerance, each against C)
+      [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
 
 The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` samples the grasps into
 DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
@@ -22,6 +23,7 @@ GPU host, see the README), C is simulated again there and the comparison is a sa
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -80,6 +82,8 @@ def main() -> None:
                       help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
   parser.add_argument("--warp-tolerance", type=_tolerance, nargs="+", default=[None],
                       help="Warp solver tolerance(s), one Warp run each; 'scene' = the scene's (default)")
+  parser.add_argument("--c-tolerance", type=float, default=None,
+                      help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
   args = parser.parse_args()
   if args.c_only and args.c_dir is None:
@@ -103,6 +107,16 @@ def main() -> None:
   started = time.perf_counter()
   c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
+  if args.c_tolerance is not None:
+    scene = dataclasses.replace(common.get("scene_config", SceneConfig()), tolerance=args.c_tolerance)
+    looser = evaluate(args.object, out=folder / f"c_tol{args.c_tolerance:g}", backend="mujoco", jobs=args.jobs,
+                      **{**common, "scene_config": scene})
+    row = compare(c, looser)
+    print(f"\nMuJoCo C at solver tolerance {args.c_tolerance:g} against C at the scene's:"
+          f" same pickup_success {100 * row['same_pickup_success']:.0f} %,"
+          f" median relative difference {100 * row['median_relative']:.2f} %")
+    for name, col in row["per_column"].items():
+      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps")
   if args.c_only:
     print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
     return

@@ -119,3 +119,19 @@ def test_cuda_request_without_a_gpu_is_an_input_error():
   with pytest.raises(InputError, match="CUDA"):
     warp_backend.resolve_device("cuda")
   assert warp_backend.auto_backend() == "mujoco_c"
+
+
+def test_battery_reports_each_batch_as_it_ends(prepared):
+  # A benchmark under a time limit prints batches as they end; the callback must see the very
+  # report objects the battery returns, in the order they ran.
+  from mjdefgrasp.backends import warp_dynamic
+
+  seen = []
+  results, runs, reports = warp_dynamic.run_battery_batch(
+    prepared, POSES[:1], PROTOCOL, tests={"pickup"}, device="cpu", iterations=CPU_ITERATIONS,
+    on_batch=lambda name, report: seen.append((name, report)),
+  )
+  assert [name for name, _ in seen] == list(reports) == ["pickup"]
+  assert all(report is reports[name] for name, report in seen)
+  assert seen[0][1].nworld == 1 and seen[0][1].steps > 0 and seen[0][1].wall_time > 0
+  assert results[0].status is GraspStatus.OK and runs == {}

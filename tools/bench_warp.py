@@ -246,8 +246,14 @@ def main() -> None:
       tol = tolerance_label(tolerance)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       started = time.perf_counter()
+
+      def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
+        print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
+              f" ({time.perf_counter() - started:.1f} s into the battery)", flush=True)
+
       results, runs, reports = warp_dynamic.run_battery_batch(
         wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations, tolerance=tolerance,
+        on_batch=batch_ended,
       )
       battery = time.perf_counter() - started
       statuses = {}

@@ -52,7 +52,10 @@ for stage in "$@"; do
     parity)
       c_dir=(); [ -d .parity/prism50 ] && c_dir=(--c-dir .parity/prism50)
       run parity 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance ${PARITY_TOLERANCES:-1e-4 scene} \
-        --json "$OUT/parity.json" ;;
+        --json "$OUT/parity.json"
+      for table in .parity/prism50/w_*/results.parquet; do  # per grasp, for analysis here
+        [ -f "$table" ] && cp "$table" "$OUT/parity_$(basename "$(dirname "$table")").parquet"
+      done ;;
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery 570 tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --c-seconds 1 --json "$OUT/battery.json" ;;

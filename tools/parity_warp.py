@@ -116,7 +116,8 @@ def main() -> None:
           f" same pickup_success {100 * row['same_pickup_success']:.0f} %,"
           f" median relative difference {100 * row['median_relative']:.2f} %")
     for name, col in row["per_column"].items():
-      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps")
+      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps"
+            f" (median |difference| {col['median_absolute']:.3g} of median |value| {col['median_value']:.3g})")
   if args.c_only:
     print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
     return
@@ -134,7 +135,8 @@ def main() -> None:
     print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
           f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
     for name, col in row["per_column"].items():
-      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps")
+      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps"
+            f" (median |difference| {col['median_absolute']:.3g} of median |value| {col['median_value']:.3g})")
     print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
     if args.json:  # after each run, so a run cut short keeps the ones before
       args.json.write_text(json.dumps(dict(
@@ -154,7 +156,13 @@ def compare(c, w) -> dict:
   for name in columns:
     diffs = relative_differences(c[name].to_numpy(dtype=float), w[name].to_numpy(dtype=float))
     if len(diffs):
-      per_column[name] = dict(median=float(np.median(diffs)), grasps=int(len(diffs)))
+      cv, wv = c[name].to_numpy(dtype=float), w[name].to_numpy(dtype=float)
+      both = np.isfinite(cv) & np.isfinite(wv)
+      # in the column's own unit: a relative difference of a small quantity (squeeze_dist, the
+      # difference of two finger separations) is read against the step's resolution in metres
+      per_column[name] = dict(median=float(np.median(diffs)), grasps=int(len(diffs)),
+                              median_absolute=float(np.median(np.abs(cv[both] - wv[both]))),
+                              median_value=float(np.median(np.abs(cv[both]))))
       pooled.append(diffs)
   overall = float(np.median(np.concatenate(pooled))) if pooled else float("nan")
   return dict(same_status=same_status, same_pickup_success=same_success, per_column=per_column, median_relative=overall,

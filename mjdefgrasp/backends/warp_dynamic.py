@@ -29,6 +29,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time as wallclock
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -470,6 +471,7 @@ def run_battery_batch(
   iterations: int | None = None,
   tolerance: float | None = None,
   progress: bool = False,
+  on_batch: Callable[[str, object], None] | None = None,
 ) -> tuple[
   list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]
 ]:
@@ -487,8 +489,11 @@ def run_battery_batch(
   from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
   simulated twice.
   directions: a subset of direction indices (tests); iterations, tolerance: as in
-  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr.
+  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr;
+  on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
+  mid-battery (a benchmark under a time limit) still has the batches that finished.
   """
+  report_batch = on_batch or (lambda name, report: None)
   tests = frozenset(tests)
   if not tests or not tests <= TESTS:
     raise InputError(f"tests must be a non-empty subset of {sorted(TESTS)}, got {sorted(tests)}")
@@ -505,6 +510,7 @@ def run_battery_batch(
   )
   results = outcome.results
   reports: dict[str, object] = {"pickup": outcome.report}
+  report_batch("pickup", outcome.report)
   forks: dict[str, ForkSet] = {t: ForkSet.of(outcome) for t in acceleration}
   if "reorient" in tests:
     forks["reorient"], report = reorient_forks(
@@ -513,6 +519,7 @@ def run_battery_batch(
     )
     if report is not None:
       reports["reorient_fork"] = report
+      report_batch("reorient_fork", report)
   runs: dict[tuple[int, str], dict[int, DirectionResult]] = {}
   for name in dynamic_tests:
     fork_set = forks[name]
@@ -525,6 +532,7 @@ def run_battery_batch(
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
     )
+    report_batch(name, reports[name])
     for i, result in zip(grasps, per_grasp):
       runs[(i, name)] = result
   return results, runs, reports

@@ -47,7 +47,7 @@ for stage in "$@"; do
     # box at 8,192 worlds is ~150 s of stepping); the looser Warp tolerance on the 300-node box
     steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
-    steps2000) run steps2000 570 tools/bench_warp.py --objects box2000 --nworld 1 64 512 2048 8192 \
+    steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld 1 64 512 2048 8192 \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
     parity)
       c_dir=(); [ -d .parity/prism50 ] && c_dir=(--c-dir .parity/prism50)

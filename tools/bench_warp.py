@@ -224,6 +224,16 @@ def main() -> None:
     print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()};"
           f" solver iterations {c_iterations:.0f} per step")
     wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
+    # first, so a run cut by a time limit still answers whether the largest battery batch fits
+    if name == "box2000" and args.device == "cuda":
+      nworld = STUDY["grasps"] * DIRECTIONS
+      try:
+        row = bench_warp_steps(wgm, nworld, steps=10, warmup=10, device=args.device)
+        entry["fits_50x16"] = dict(fits=True, peak_memory_bytes=row["peak_memory_per_world"] * nworld)
+        print(f"  {nworld} worlds (50 grasps x 16 directions): fit, {row['peak_memory_per_world'] * nworld / 2**30:.2f} GiB")
+      except RuntimeError as error:
+        entry["fits_50x16"] = dict(fits=False, error=str(error).splitlines()[0])
+        print(f"  {nworld} worlds: did not fit ({error})")
     entry["warp"] = []
     for nworld, tolerance in [(n, t) for n in args.nworld for t in args.tolerance]:
       tol = tolerance_label(tolerance)
@@ -279,15 +289,17 @@ def main() -> None:
         f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
         f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
       )
-    if name == "box2000" and args.device == "cuda":
-      nworld = STUDY["grasps"] * DIRECTIONS
-      try:
-        row = bench_warp_steps(wgm, nworld, steps=10, warmup=10, device=args.device)
-        entry["fits_50x16"] = dict(fits=True, peak_memory_bytes=row["peak_memory_per_world"] * nworld)
-        print(f"  {nworld} worlds (50 grasps x 16 directions): fit, {row['peak_memory_per_world'] * nworld / 2**30:.2f} GiB")
-      except RuntimeError as error:
-        entry["fits_50x16"] = dict(fits=False, error=str(error).splitlines()[0])
-        print(f"  {nworld} worlds: did not fit ({error})")
+      # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
+      # world-steps at the best step rate measured above bound what fuller batches could reach.
+      world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
+      rates = [r["world_steps_per_s"] for r in entry["warp"] if r.get("tolerance") == tolerance and "world_steps_per_s" in r]
+      entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
+      print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
+      if rates:
+        bound = units * world_steps / max(rates) / 3600.0
+        entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
+        print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
+      print()
     out["objects"][name] = entry
   if args.json:
     args.json.write_text(json.dumps(out, indent=2, default=float))

@@ -9,6 +9,8 @@
 #                                            # default "1e-4 scene") vs MuJoCo C (C from .parity/prism50
 #                                            # when that folder came along: see tools/parity_warp.py)
 #   BATTERY_GRASPS=50 BATTERY_TOLERANCE=1e-4 bash tools/gpu_session.sh battery  # four-test battery, box300
+#                                            # (BATTERY_LIMIT=S cuts it sooner: the batches that ended are printed;
+#                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -47,7 +49,7 @@ for stage in "$@"; do
     # box at 8,192 worlds is ~150 s of stepping); the looser Warp tolerance on the 300-node box
     steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
-    steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld 1 64 512 2048 8192 \
+    steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
     parity)
       c_dir=(); [ -d .parity/prism50 ] && c_dir=(--c-dir .parity/prism50)
@@ -57,7 +59,7 @@ for stage in "$@"; do
         [ -f "$table" ] && cp "$table" "$OUT/parity_$(basename "$(dirname "$table")").parquet"
       done ;;
     # killed short of the 10-minute call limit so the log still comes back
-    battery) run battery 570 tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
+    battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --c-seconds 1 --json "$OUT/battery.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac

@@ -224,9 +224,12 @@ def main() -> None:
     print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()};"
           f" solver iterations {c_iterations:.0f} per step")
     wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
-    # first, so a run cut by a time limit still answers whether the largest battery batch fits
-    if name == "box2000" and args.device == "cuda":
-      nworld = STUDY["grasps"] * DIRECTIONS
+    # The mempool's high-water mark cannot be reset, so a row's memory figure holds only while
+    # each run is the largest so far: rows go in ascending nworld, and box2000's 50 x 16 fit check
+    # takes its place among them (before the larger rows, so a run cut by a time limit has it).
+    fit_nworld = STUDY["grasps"] * DIRECTIONS if name == "box2000" and args.device == "cuda" else None
+
+    def fit_check(nworld: int) -> None:
       try:
         row = bench_warp_steps(wgm, nworld, steps=10, warmup=10, device=args.device)
         entry["fits_50x16"] = dict(fits=True, peak_memory_bytes=row["peak_memory_per_world"] * nworld)
@@ -234,8 +237,12 @@ def main() -> None:
       except RuntimeError as error:
         entry["fits_50x16"] = dict(fits=False, error=str(error).splitlines()[0])
         print(f"  {nworld} worlds: did not fit ({error})")
+
     entry["warp"] = []
-    for nworld, tolerance in [(n, t) for n in args.nworld for t in args.tolerance]:
+    for nworld, tolerance in [(n, t) for n in sorted(args.nworld) for t in args.tolerance]:
+      if fit_nworld is not None and nworld > fit_nworld:
+        fit_check(fit_nworld)
+        fit_nworld = None
       tol = tolerance_label(tolerance)
       try:
         row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance)
@@ -252,6 +259,8 @@ def main() -> None:
         f" solver iterations {row['mean_solver_iterations']:.0f}{'; ITERATION CAP HIT' if row['iteration_cap_hit'] else ''}"
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
+    if fit_nworld is not None:
+      fit_check(fit_nworld)
     for tolerance in args.tolerance if args.grasps and name in args.battery_objects else []:
       tol = tolerance_label(tolerance)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))

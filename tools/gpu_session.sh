@@ -6,13 +6,21 @@
 #                                              # 1..8192 worlds, 300-node box, C one/all cores
 #   bash tools/gpu_session.sh steps2000      # the same for the 2,000-node box, and 50 x 16 worlds' memory
 #   bash tools/gpu_session.sh parity         # 50 prism grasps, pickup, Warp (tolerances $PARITY_TOLERANCES,
-#                                            # default "1e-4 scene") vs MuJoCo C (C from .parity/prism50
-#                                            # when that folder came along: see tools/parity_warp.py)
+#                                            # default "1e-4 scene") vs MuJoCo C (C's table from .parity/prism50
+#                                            # when it came along, see below and tools/parity_warp.py)
 #   BATTERY_GRASPS=50 BATTERY_TOLERANCE=1e-4 bash tools/gpu_session.sh battery  # four-test battery, box300
 #                                            # (BATTERY_LIMIT=S cuts it sooner: the batches that ended are printed;
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
+#
+# Carrying (64 MiB a call): call 1 carries .dev1, .warpaot and .whl and runs
+#   bash .dev1/receive.sh 1 && python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl \
+#     && bash tools/gpu_session.sh aot
+# (/tmp and the kernel cache outlive the call; the repository's ignored folders do not: a carried
+# folder is there only in the call that names it). Call 2 carries .dev2, the plugin's .so and, for
+# parity, .parity/prism50/grasps.npy and .parity/prism50/c/results.parquet, and runs
+#   bash .dev2/receive.sh 2 && export PYTHONPATH=/tmp/site:$PWD && bash tools/gpu_session.sh <stages>
 #
 # Kernels: the first CUDA run compiles MuJoCo Warp's kernels, ~6 min on this machine. The archive
 # made on any machine by `python tools/warp_aot.py` (NVRTC needs no GPU) replaces that; each stage
@@ -52,7 +60,8 @@ for stage in "$@"; do
     steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
     parity)
-      c_dir=(); [ -d .parity/prism50 ] && c_dir=(--c-dir .parity/prism50)
+      # C's table alone (grasps.npy + c/results.parquet) is small enough to carry beside .dev2
+      c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
       run parity 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance ${PARITY_TOLERANCES:-1e-4 scene} \
         --json "$OUT/parity.json"
       for table in .parity/prism50/w_*/results.parquet; do  # per grasp, for analysis here

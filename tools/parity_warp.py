@@ -11,13 +11,16 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
       [--warp-tolerance scene 1e-4]         (one Warp run per solver tolerance, each against C)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
+      [--c-dir DIR [--c-only | --c-table]]  (C run first, elsewhere: see below)
 
 The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` samples the grasps into
 DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
 along) evaluates the same grasp file, and where `evaluate` finds the run's configuration hash
 unchanged it resumes every finished C grasp instead of re-simulating, so only the Warp side runs
-(the C wall time is then not quoted). Where the hash differs on the other machine (seen once on the
-GPU host, see the README), C is simulated again there and the comparison is a same-machine one.
+(the C wall time is then not quoted). The hash is the same on the GPU host (its grasp poses and
+mesh nodes hash identically under its numpy 2.5.2 and this machine's 2.4.6, measured). Where the
+folder's per-grasp files are too large to carry, `--c-table` takes C's table (c/results.parquet,
+with grasps.npy) as it is, after checking it holds the same grasps at the same E.
 """
 
 from __future__ import annotations
@@ -61,6 +64,24 @@ def relative_differences(c: np.ndarray, w: np.ndarray) -> np.ndarray:
   return np.abs(c[both] - w[both]) / np.maximum(np.maximum(np.abs(c[both]), np.abs(w[both])), floor)
 
 
+def read_c_table(table: pathlib.Path, grasp_file: pathlib.Path, *, young: float):
+  """MuJoCo C's results table from an earlier run, checked to hold this comparison's grasps at
+  this E (the device call that runs the Warp side cannot carry the run's per-grasp files)."""
+  import pandas as pd
+
+  from mjdefgrasp.grasps.io import load_grasps
+
+  if not table.is_file():
+    sys.exit(f"parity_warp: {table} does not exist (run --c-only first)")
+  c = pd.read_parquet(table).sort_values("grasp_id").reset_index(drop=True)
+  poses = load_grasps(grasp_file).poses
+  if len(c) != len(poses) or not np.allclose(c[["px", "py", "pz", "qw", "qx", "qy", "qz"]].to_numpy(), poses, atol=1e-12):
+    sys.exit(f"parity_warp: {table} holds other grasps than {grasp_file}")
+  if not np.allclose(c.young.to_numpy(), young):
+    sys.exit(f"parity_warp: {table} was run at E = {c.young.iloc[0]:g} Pa, not {young:g}")
+  return c
+
+
 def _tolerance(text: str) -> float | None:
   return None if text == "scene" else float(text)
 
@@ -85,9 +106,11 @@ def main() -> None:
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
+  parser.add_argument("--c-table", action="store_true",
+                      help="take C's results from --c-dir's c/results.parquet as they are (its per-grasp files need not come along)")
   args = parser.parse_args()
-  if args.c_only and args.c_dir is None:
-    parser.error("--c-only needs --c-dir")
+  if (args.c_only or args.c_table) and args.c_dir is None:
+    parser.error("--c-only and --c-table need --c-dir")
 
   folder = args.c_dir or pathlib.Path(tempfile.mkdtemp(prefix="parity-"))
   grasps = args.grasps
@@ -103,9 +126,12 @@ def main() -> None:
     common["scene_config"] = SceneConfig(iterations=args.iterations)
   if args.hold_time is not None:
     common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
-  c_reused = args.c_dir is not None and (folder / "c" / "results.parquet").exists()
+  c_reused = args.c_table or (args.c_dir is not None and (folder / "c" / "results.parquet").exists())
   started = time.perf_counter()
-  c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
+  if args.c_table:
+    c = read_c_table(folder / "c" / "results.parquet", grasps, young=args.young)
+  else:
+    c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
   if args.c_tolerance is not None:
     scene = dataclasses.replace(common.get("scene_config", SceneConfig()), tolerance=args.c_tolerance)

@@ -268,7 +268,8 @@ def main() -> None:
 
       def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
         print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
-              f" ({time.perf_counter() - started:.1f} s into the battery)", flush=True)
+              f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
+              f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}", flush=True)
 
       results, runs, reports = warp_dynamic.run_battery_batch(
         wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations, tolerance=tolerance,

@@ -93,6 +93,29 @@ def test_angular_failure_acceleration_matches_mujoco_c(prepared, fork):
       assert wr.failure_acceleration == DYNAMIC.angular.max_acceleration
 
 
+def test_turning_batch_starts_with_room_for_its_contacts(prepared, fork):
+  # Sized from the settled contacts, this fork's 16-direction angular batch overflowed its CCD
+  # buffer (pooled over the worlds) and re-ran at twice it (measured); the turning tests' own start
+  # (direction_sizes, the default) has that room from the first step. The linear test keeps the
+  # settled sizes, and does not re-run with them (test_linear_... above, same fork).
+  settled = warp_backend.buffer_sizes(prepared.model, settled_contacts=prepared.settled_contacts)
+  start = warp_dynamic.direction_sizes(prepared, DynamicTest.ANGULAR)
+  assert start.nccdmax == warp_dynamic.TURNING_CONTACT_FACTOR * settled.nccdmax and start.njmax == settled.njmax
+  assert warp_dynamic.direction_sizes(prepared, DynamicTest.LINEAR) == settled
+  results, report = warp_dynamic.run_direction_batch(
+    prepared, [fork], DynamicTest.ANGULAR, PROTOCOL, dynamic=DYNAMIC, device="cpu", iterations=CPU_ITERATIONS,
+  )
+  assert report.nworld == 16 and report.reruns == () and report.sizes == start
+  assert all(np.isfinite(r.failure_acceleration) and not r.failure_reason for r in results[0].values())
+
+
+def test_buffer_sizes_at_least_takes_the_larger_of_each():
+  a = warp_backend.BufferSizes(nconmax=100, nccdmax=50, njmax=400)
+  b = warp_backend.BufferSizes(nconmax=80, nccdmax=80, njmax=500, njmax_nnz=9000)
+  assert a.at_least(b) == warp_backend.BufferSizes(nconmax=100, nccdmax=80, njmax=500, njmax_nnz=9000)
+  assert a.at_least(None) is a and b.at_least(a) == a.at_least(b)
+
+
 def test_batch_is_one_model_with_grasps_times_directions_worlds(prepared, fork):
   forks = [fork, fork]
   directions = np.arange(16)

@@ -114,6 +114,15 @@ class BufferSizes:
   njmax: int
   njmax_nnz: int | None = None
 
+  def at_least(self, other: BufferSizes | None) -> BufferSizes:
+    """The larger of each size (a batch starting from what an earlier batch of the same model
+    needed instead of overflowing into the same re-run)."""
+    if other is None:
+      return self
+    nnz = None if self.njmax_nnz is None and other.njmax_nnz is None else max(self.njmax_nnz or 0, other.njmax_nnz or 0)
+    return BufferSizes(nconmax=max(self.nconmax, other.nconmax), nccdmax=max(self.nccdmax, other.nccdmax),
+                       njmax=max(self.njmax, other.njmax), njmax_nnz=nnz)
+
   def grown(self, overflow: int, *, current_nnz: int) -> BufferSizes:
     """Sizes after an overflow with bitmask `overflow` (OverflowType)."""
     nconmax, nccdmax, njmax, nnz = self.nconmax, self.nccdmax, self.njmax, self.njmax_nnz

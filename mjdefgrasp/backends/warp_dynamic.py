@@ -56,6 +56,26 @@ Fork = mujoco_c.Fork
 
 TESTS = frozenset({"pickup", "reorient", "linear", "angular"})
 _DYNAMIC = {"reorient": DynamicTest.REORIENT, "linear": DynamicTest.LINEAR, "angular": DynamicTest.ANGULAR}
+# A grasp turned in the fingers touches along more of the object than the settled object did: on
+# the tests' 36-node box and the 312-node benchmark box the angular batch overflowed the CCD buffer
+# sized from the settled contacts and its re-run needed exactly twice it (Warp's CPU device). The
+# turning tests start there, which saves a re-run of the whole batch; an overflow is still detected
+# and re-run as before.
+TURNING_CONTACT_FACTOR = 2
+
+
+def direction_sizes(
+  wgm: warp_backend.WarpGraspModel, test: DynamicTest, *, at_least: warp_backend.BufferSizes | None = None
+) -> warp_backend.BufferSizes:
+  """Initial buffer sizes of a direction batch of `test`: the model's, with the contact buffers
+  of the turning tests (angular, reorientation) scaled by TURNING_CONTACT_FACTOR, and at least
+  `at_least` (what an earlier batch of the same battery ended with)."""
+  base = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  if test in (DynamicTest.ANGULAR, DynamicTest.REORIENT):  # constraint rows: those re-runs kept them
+    base = dataclasses.replace(base, nconmax=TURNING_CONTACT_FACTOR * base.nconmax, nccdmax=TURNING_CONTACT_FACTOR * base.nccdmax)
+  return base.at_least(at_least)
+
+
 # As in mujoco_c.run_direction: an angle counts as reached within this [rad].
 _ANGLE_SLACK = 1e-9
 
@@ -338,7 +358,7 @@ def run_direction_batch(
     if device_states.device != device:
       raise InputError(f"the fork states are on {device_states.device}, the batch runs on {device}")
   wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
-  sizes = sizes or warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  sizes = sizes or direction_sizes(wgm, test)
   started = wallclock.perf_counter()
   reruns = []
   bar = warp_backend.progress_bar(progress, len(forks) * len(directions))
@@ -521,6 +541,7 @@ def run_battery_batch(
       reports["reorient_fork"] = report
       report_batch("reorient_fork", report)
   runs: dict[tuple[int, str], dict[int, DirectionResult]] = {}
+  needed = None  # the largest sizes a direction batch ended with: later ones start there
   for name in dynamic_tests:
     fork_set = forks[name]
     grasps = [i for i, f in enumerate(fork_set.forks) if f is not None]
@@ -531,7 +552,9 @@ def run_battery_batch(
       wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
+      sizes=direction_sizes(wgm, _DYNAMIC[name], at_least=needed),
     )
+    needed = reports[name].sizes.at_least(needed)
     report_batch(name, reports[name])
     for i, result in zip(grasps, per_grasp):
       runs[(i, name)] = result

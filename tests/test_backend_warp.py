@@ -36,7 +36,7 @@ PROTOCOL = ProtocolConfig(
 CPU_ITERATIONS = 50
 CONTINUOUS = ("stress_max", "deformation_max", "strain_energy", "squeeze_time", "gripper_distance_at_force",
               "gripper_force_at_force")
-FEATURES = ("pure_dist", "perp_dist", "num_contacts", "edge_dist", "gripper_sep", "grav_align")
+FEATURES = ("pure_dist", "perp_dist", "num_contacts", "edge_dist", "squeeze_dist", "gripper_sep", "grav_align")
 MEDIAN_RELATIVE_LIMIT = 0.10
 
 

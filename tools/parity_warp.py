@@ -17,10 +17,9 @@ The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` sampl
 DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
 along) evaluates the same grasp file, and where `evaluate` finds the run's configuration hash
 unchanged it resumes every finished C grasp instead of re-simulating, so only the Warp side runs
-(the C wall time is then not quoted). The hash is the same on the GPU host (its grasp poses and
-mesh nodes hash identically under its numpy 2.5.2 and this machine's 2.4.6, measured). Where the
-folder's per-grasp files are too large to carry, `--c-table` takes C's table (c/results.parquet,
-with grasps.npy) as it is, after checking it holds the same grasps at the same E.
+(the C wall time is then not quoted). Where the folder's per-grasp files are too large to carry,
+`--c-table` takes C's table (c/results.parquet, with grasps.npy) as it is, after checking it holds
+the same grasps at the same E.
 """
 
 from __future__ import annotations
@@ -141,9 +140,7 @@ def main() -> None:
     print(f"\nMuJoCo C at solver tolerance {args.c_tolerance:g} against C at the scene's:"
           f" same pickup_success {100 * row['same_pickup_success']:.0f} %,"
           f" median relative difference {100 * row['median_relative']:.2f} %")
-    for name, col in row["per_column"].items():
-      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps"
-            f" (median |difference| {col['median_absolute']:.3g} of median |value| {col['median_value']:.3g})")
+    print_columns(row)
   if args.c_only:
     print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
     return
@@ -160,9 +157,7 @@ def main() -> None:
     print(f"\n  Warp solver tolerance {label}: {row['warp_wall_s']:.1f} s wall")
     print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
           f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
-    for name, col in row["per_column"].items():
-      print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps"
-            f" (median |difference| {col['median_absolute']:.3g} of median |value| {col['median_value']:.3g})")
+    print_columns(row)
     print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
     if args.json:  # after each run, so a run cut short keeps the ones before
       args.json.write_text(json.dumps(dict(
@@ -170,6 +165,13 @@ def main() -> None:
         c_wall_s=None if c_reused else c_wall, c_reused=c_reused, runs=runs,
       ), indent=2, default=float))
       print(f"wrote {args.json}")
+
+
+def print_columns(row: dict) -> None:
+  """compare()'s per-column lines: relative, and in the column's own unit."""
+  for name, col in row["per_column"].items():
+    print(f"    {name:28s} median relative difference {100 * col['median']:6.2f} % over {col['grasps']} grasps"
+          f" (median |difference| {col['median_absolute']:.3g} of median |value| {col['median_value']:.3g})")
 
 
 def compare(c, w) -> dict:
@@ -180,12 +182,12 @@ def compare(c, w) -> dict:
   columns = [name for name in schema.METRIC_COLUMNS + schema.FEATURE_COLUMNS if name != "pickup_success"]
   per_column, pooled = {}, []
   for name in columns:
-    diffs = relative_differences(c[name].to_numpy(dtype=float), w[name].to_numpy(dtype=float))
+    cv, wv = c[name].to_numpy(dtype=float), w[name].to_numpy(dtype=float)
+    diffs = relative_differences(cv, wv)
     if len(diffs):
-      cv, wv = c[name].to_numpy(dtype=float), w[name].to_numpy(dtype=float)
       both = np.isfinite(cv) & np.isfinite(wv)
-      # in the column's own unit: a relative difference of a small quantity (squeeze_dist, the
-      # difference of two finger separations) is read against the step's resolution in metres
+      # in the column's own unit too: squeeze_dist, the difference of two finger separations, has a
+      # large relative difference where the separations themselves agree to a few micrometres
       per_column[name] = dict(median=float(np.median(diffs)), grasps=int(len(diffs)),
                               median_absolute=float(np.median(np.abs(cv[both] - wv[both]))),
                               median_value=float(np.median(np.abs(cv[both]))))

@@ -58,7 +58,8 @@ TESTS = frozenset({"pickup", "reorient", "linear", "angular"})
 _DYNAMIC = {"reorient": DynamicTest.REORIENT, "linear": DynamicTest.LINEAR, "angular": DynamicTest.ANGULAR}
 # A grasp turned in the fingers touches along more of the object than the settled object did: on
 # the tests' 36-node box and the 312-node benchmark box the angular batch overflowed the CCD buffer
-# sized from the settled contacts and its re-run needed exactly twice it (Warp's CPU device). The
+# sized from the settled contacts and its re-run needed exactly twice it (Warp's CPU device,
+# `python tools/turning_buffers.py --object testbox|box300 --tests angular reorient`). The
 # turning tests start there, which saves a re-run of the whole batch; an overflow is still detected
 # and re-run as before.
 TURNING_CONTACT_FACTOR = 2

@@ -224,6 +224,7 @@ def evaluate(
   backend: str = "mujoco",
   device: str = "cuda",
   warp_tolerance: float | None = None,
+  warp_iterations: int | None = None,
   progress: bool = True,
 ) -> pd.DataFrame:
   """Evaluates grasps on an object for each Young's modulus and returns the results table.
@@ -246,6 +247,9 @@ def evaluate(
     device: Warp device, "cuda" or "cpu".
     warp_tolerance: constraint-solver tolerance [-] of the Warp model (None: the scene's, as on
       MuJoCo C). Float32 contact solves are costly to push to 1e-6; see the README's figures.
+    warp_iterations: iteration cap [-] of the Warp model's solvers (None: the scene's, as on MuJoCo
+      C). A batch iterates until its slowest world stops, so one world at the cap sets every
+      world's step cost; the steps that reach it are counted per world (solver_warnings).
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
@@ -253,6 +257,8 @@ def evaluate(
   backend = resolve_backend(backend, tests)
   if warp_tolerance is not None and not warp_tolerance > 0:
     raise InputError(f"--warp-tolerance must be > 0, got {warp_tolerance}")
+  if warp_iterations is not None and warp_iterations < 1:
+    raise InputError(f"--warp-iterations must be >= 1, got {warp_iterations}")
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
@@ -272,6 +278,8 @@ def evaluate(
   }
   if backend == "warp" and warp_tolerance is not None:  # only then, so earlier runs' hashes still resume
     config["warp_tolerance"] = warp_tolerance
+  if backend == "warp" and warp_iterations is not None:
+    config["warp_iterations"] = warp_iterations
   config_hash = hashlib.sha256(json.dumps(config, sort_keys=True, default=_plain).encode()).hexdigest()
   store = ResultStore(out_dir, config_hash=config_hash)
   jobs = max(1, jobs or os.cpu_count() or 1)
@@ -291,7 +299,7 @@ def evaluate(
   if backend == "warp":
     _evaluate_on_warp(
       tasks, scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device, store, progress, total,
-      n_nodes, n_elements, tolerance=warp_tolerance,
+      n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations,
     )
     tasks = []
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
@@ -365,7 +373,7 @@ _PICKUP_ARRAYS = ("positions_under_gravity", "stresses_under_gravity", "se_under
 
 def _evaluate_on_warp(
   tasks, scenes, grasp_set, by_unit, obj_name, protocol, dynamic, tests, device, store, progress, total, n_nodes,
-  n_elements, *, tolerance: float | None,
+  n_elements, *, tolerance: float | None, iterations: int | None,
 ) -> None:
   """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp, then each
   dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.run_battery_batch)."""
@@ -379,7 +387,7 @@ def _evaluate_on_warp(
       prepared = warp_backend.prepare(scenes[unit], protocol)
       results, runs, _ = warp_dynamic.run_battery_batch(
         prepared, grasp_set.poses[ids], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-        device=device, tolerance=tolerance, progress=progress,
+        device=device, tolerance=tolerance, iterations=iterations, progress=progress,
       )
       for k, (grasp_id, result) in enumerate(zip(ids, results)):
         if Test.PICKUP not in tests:

@@ -127,3 +127,12 @@ def test_bad_warp_tolerance(tmp_path, capsys, value):
   assert code == 2
   assert len(err) == 1 and "warp-tolerance" in err[0], err
   assert not (tmp_path / "out" / "results.parquet").exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-3"])
+def test_bad_warp_iterations(tmp_path, capsys, value):
+  code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--warp-iterations={value}",
+                            "--out", str(tmp_path / "out"), "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and "warp-iterations" in err[0], err
+  assert not (tmp_path / "out" / "results.parquet").exists()

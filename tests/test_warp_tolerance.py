@@ -1,4 +1,5 @@
-"""`evaluate(warp_tolerance=...)` reaches every Warp batch and keeps its runs apart from the scene's."""
+"""`evaluate(warp_tolerance=..., warp_iterations=...)` reach every Warp batch and keep their runs apart
+from the scene's."""
 
 import pytest
 
@@ -29,4 +30,22 @@ def test_warp_tolerance_reaches_the_battery_batch(monkeypatch, tmp_path):
     assert seen["tolerance"] == tolerance and seen["nworld"] == 2
     hashes.append((out / "config.hash").read_text())
   # a resumed run never mixes grasps simulated at another solver tolerance
+  assert hashes[0] != hashes[1]
+
+
+def test_warp_iterations_reach_the_battery_batch(monkeypatch, tmp_path):
+  seen = {}
+
+  def battery(prepared, poses, protocol, **options):
+    seen.update(options)
+    raise _Stop
+
+  monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
+  hashes = []
+  for cap in (None, 100):
+    out = tmp_path / f"run_{cap}"
+    with pytest.raises(_Stop):
+      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", warp_iterations=cap, out=out, progress=False)
+    assert seen["iterations"] == cap and seen["tolerance"] is None
+    hashes.append((out / "config.hash").read_text())
   assert hashes[0] != hashes[1]

@@ -92,6 +92,15 @@ def tolerance_label(tolerance: float | None) -> str:
   return "scene" if tolerance is None else f"{tolerance:g}"
 
 
+def iterations_arg(text: str) -> int | None:
+  """An --iterations value: 'scene' (None: the scene's cap) or a count."""
+  return None if text == "scene" else int(text)
+
+
+def setting_label(tolerance: float | None, iterations: int | None) -> str:
+  return tolerance_label(tolerance) + ("" if iterations is None else f", cap {iterations}")
+
+
 # -- MuJoCo C ---------------------------------------------------------------------------------
 _C_MODEL: list = []  # the settled grasp model, handed to each worker once
 
@@ -135,14 +144,16 @@ def bench_c(gm, *, seconds: float, warmup: int, processes: int) -> tuple[float, 
 
 
 # -- Warp -------------------------------------------------------------------------------------
-def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str, tolerance: float | None = None) -> dict:
+def bench_warp_steps(
+  wgm, nworld: int, *, steps: int, warmup: int, device: str, tolerance: float | None = None, iterations: int | None = None,
+) -> dict:
   with wp.ScopedDevice(device):
     poses = grasp_poses(nworld, np.random.default_rng(nworld))
     sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
     for _ in range(warp_backend.MAX_RERUNS + 1):
       wp.synchronize()
       base = wp.get_mempool_used_mem_current(device) if device == "cuda" else 0
-      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance)
+      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance, iterations=iterations)
       qpos = batch.d.qpos.numpy()
       qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
       batch.d.qpos.assign(qpos)
@@ -150,6 +161,7 @@ def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str, 
       batch._sense()
       batch._chunk(warmup)  # loads every kernel; brings the fingers into contact
       wp.synchronize()
+      stepped = warmup + steps  # every step the batch takes, for the share at the iteration cap
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       if overflow & warp_backend.BUFFER_OVERFLOWS:
         sizes = sizes.grown(overflow, current_nnz=batch.d.njmax_nnz)
@@ -161,6 +173,7 @@ def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str, 
         if nworld < 512:  # one untimed launch; at large batches the launch overhead is noise
           wp.capture_launch(capture.graph)
           wp.synchronize()
+          stepped += steps
         started = time.perf_counter()
         wp.capture_launch(capture.graph)
         wp.synchronize()
@@ -170,10 +183,12 @@ def bench_warp_steps(wgm, nworld: int, *, steps: int, warmup: int, device: str, 
       seconds = time.perf_counter() - started
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       peak = (wp.get_mempool_used_mem_high(device) - base) if device == "cuda" else 0
+      at_cap = batch.saturated.numpy()  # per world, steps whose solve stopped at the iteration cap
       return dict(
-        nworld=nworld, tolerance=tolerance, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
+        nworld=nworld, tolerance=tolerance, iterations=iterations, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
         buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
         mean_solver_iterations=float(batch.d.solver_niter.numpy().mean()),
+        worlds_at_cap=int(np.count_nonzero(at_cap)), world_steps_at_cap_share=float(at_cap.sum()) / (nworld * stepped),
         peak_memory_per_world=peak / nworld, sizes=vars(sizes).copy(),
       )
   raise RuntimeError("buffers still overflow")
@@ -192,8 +207,9 @@ def main() -> None:
   parser.add_argument("--battery-objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS),
                       help="objects whose battery is run (default: every benchmarked object)")
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
-  parser.add_argument("--iterations", type=int, default=None,
-                      help="solver iteration cap of the battery run (default: the scene's; a low cap for CPU checks)")
+  parser.add_argument("--iterations", type=iterations_arg, nargs="+", default=[None],
+                      help="Warp solver iteration cap(s) of the step and battery runs, each with each tolerance;"
+                           " 'scene' = the scene's (default). A batch iterates until its slowest world stops")
   parser.add_argument("--tolerance", type=tolerance_arg, nargs="+", default=[None],
                       help="Warp solver tolerance(s) of the step and battery runs; 'scene' = the scene's (default)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
@@ -239,15 +255,17 @@ def main() -> None:
         print(f"  {nworld} worlds: did not fit ({error})")
 
     entry["warp"] = []
-    for nworld, tolerance in [(n, t) for n in sorted(args.nworld) for t in args.tolerance]:
+    settings = [(t, i) for t in args.tolerance for i in args.iterations]
+    for nworld, (tolerance, iterations) in [(n, s) for n in sorted(args.nworld) for s in settings]:
       if fit_nworld is not None and nworld > fit_nworld:
         fit_check(fit_nworld)
         fit_nworld = None
-      tol = tolerance_label(tolerance)
+      tol = setting_label(tolerance, iterations)
       try:
-        row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance)
+        row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance,
+                               iterations=iterations)
       except RuntimeError as error:  # CUDA out of memory and the like: recorded, not hidden
-        row = dict(nworld=nworld, tolerance=tolerance, error=str(error).splitlines()[0])
+        row = dict(nworld=nworld, tolerance=tolerance, iterations=iterations, error=str(error).splitlines()[0])
         print(f"  nworld {nworld:5d} tolerance {tol}: {row['error']}")
         entry["warp"].append(row)
         continue
@@ -256,13 +274,14 @@ def main() -> None:
       print(
         f"  nworld {nworld:5d} tolerance {tol:>5s}: {row['world_steps_per_s']:9.0f} world-steps/s = {row['ratio_to_c_one_core']:6.1f}x one C core"
         f" (goal {GOAL_RATIO:g}x); {row['peak_memory_per_world'] / 2**20:7.2f} MiB/world;"
-        f" solver iterations {row['mean_solver_iterations']:.0f}{'; ITERATION CAP HIT' if row['iteration_cap_hit'] else ''}"
+        f" solver iterations {row['mean_solver_iterations']:.0f}; at the iteration cap: {row['worlds_at_cap']} worlds,"
+        f" {100 * row['world_steps_at_cap_share']:.1f} % of world-steps"
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
     if fit_nworld is not None:
       fit_check(fit_nworld)
-    for tolerance in args.tolerance if args.grasps and name in args.battery_objects else []:
-      tol = tolerance_label(tolerance)
+    for tolerance, iterations in settings if args.grasps and name in args.battery_objects else []:
+      tol = setting_label(tolerance, iterations)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       started = time.perf_counter()
 
@@ -272,7 +291,7 @@ def main() -> None:
               f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}", flush=True)
 
       results, runs, reports = warp_dynamic.run_battery_batch(
-        wgm, poses, ProtocolConfig(), device=args.device, iterations=args.iterations, tolerance=tolerance,
+        wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance,
         on_batch=batch_ended,
       )
       battery = time.perf_counter() - started
@@ -286,7 +305,7 @@ def main() -> None:
       }
       units = STUDY["objects"] * STUDY["moduli"]
       entry.setdefault("battery", []).append(dict(
-        tolerance=tolerance, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+        tolerance=tolerance, iterations=iterations, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
         peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
       ))
       print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
@@ -302,7 +321,8 @@ def main() -> None:
       # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
       # world-steps at the best step rate measured above bound what fuller batches could reach.
       world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
-      rates = [r["world_steps_per_s"] for r in entry["warp"] if r.get("tolerance") == tolerance and "world_steps_per_s" in r]
+      rates = [r["world_steps_per_s"] for r in entry["warp"]
+               if (r.get("tolerance"), r.get("iterations")) == (tolerance, iterations) and "world_steps_per_s" in r]
       entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
       print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
       if rates:

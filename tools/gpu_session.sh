@@ -11,6 +11,10 @@
 #   BATTERY_GRASPS=50 BATTERY_TOLERANCE=1e-4 bash tools/gpu_session.sh battery  # four-test battery, box300
 #                                            # (BATTERY_LIMIT=S cuts it sooner: the batches that ended are printed;
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
+#   bash tools/gpu_session.sh caps           # world-steps/s of the 300-node box at 2,048 worlds ($CAPS_NWORLD),
+#                                            # tolerance 1e-4, solver iteration caps scene (1,000) / 200 / 100 / 50
+#   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration cap(s) $PARITY_CAPS (100)
+#   (BATTERY_ITERATIONS=100 runs the battery at that cap)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -30,7 +34,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|parity|battery ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|parity|paritycap|battery ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -45,6 +49,12 @@ run() {
   echo "[$stage] exit $rc after $((SECONDS - started)) s"
 }
 
+return_tables() {  # per grasp, for analysis on the other machine
+  for table in .parity/prism50/w_*/results.parquet; do
+    [ -f "$table" ] && cp "$table" "$OUT/parity_$(basename "$(dirname "$table")").parquet"
+  done
+}
+
 for stage in "$@"; do
   case "$stage" in
     aot)  # Warp's own cache location rule (WARP_CACHE_PATH, else the user cache folder)
@@ -57,6 +67,9 @@ for stage in "$@"; do
     # box at 8,192 worlds is ~150 s of stepping); the looser Warp tolerance on the 300-node box
     steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
+    # A batch's solve iterates until its slowest world stops: the cost of the cap's tail
+    caps) run caps 300 tools/bench_warp.py --objects box300 --nworld ${CAPS_NWORLD:-2048} --tolerance 1e-4 --iterations scene 200 100 50 \
+            --steps 20 --warmup 10 --grasps 0 --c-seconds 2 --json "$OUT/caps.json" ;;
     steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
     parity)
@@ -64,12 +77,15 @@ for stage in "$@"; do
       c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
       run parity 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance ${PARITY_TOLERANCES:-1e-4 scene} \
         --json "$OUT/parity.json"
-      for table in .parity/prism50/w_*/results.parquet; do  # per grasp, for analysis here
-        [ -f "$table" ] && cp "$table" "$OUT/parity_$(basename "$(dirname "$table")").parquet"
-      done ;;
+      return_tables ;;
+    paritycap)
+      c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
+      run paritycap 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
+        --warp-iterations ${PARITY_CAPS:-100} --json "$OUT/paritycap.json"
+      return_tables ;;
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
-               --tolerance ${BATTERY_TOLERANCE:-1e-4} --c-seconds 1 --json "$OUT/battery.json" ;;
+               --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --c-seconds 1 --json "$OUT/battery.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

@@ -10,6 +10,7 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
       [--warp-tolerance scene 1e-4]         (one Warp run per solver tolerance, each against C)
+      [--warp-iterations scene 100]         (and per solver iteration cap)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
       [--c-dir DIR [--c-only | --c-table]]  (C run first, elsewhere: see below)
 
@@ -85,6 +86,11 @@ def _tolerance(text: str) -> float | None:
   return None if text == "scene" else float(text)
 
 
+def _iterations(text: str) -> int | None:
+  """A --warp-iterations value: 'scene' (None: the scene's cap) or a count."""
+  return None if text == "scene" else int(text)
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--object", default="prism")
@@ -102,6 +108,8 @@ def main() -> None:
                       help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
   parser.add_argument("--warp-tolerance", type=_tolerance, nargs="+", default=[None],
                       help="Warp solver tolerance(s), one Warp run each; 'scene' = the scene's (default)")
+  parser.add_argument("--warp-iterations", type=_iterations, nargs="+", default=[None],
+                      help="Warp solver iteration cap(s), one Warp run per (tolerance, cap); 'scene' = the scene's (default)")
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
@@ -147,14 +155,17 @@ def main() -> None:
   c_where = f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
   print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
   runs = []
-  for tolerance in args.warp_tolerance:
+  for tolerance, cap in [(t, n) for t in args.warp_tolerance for n in args.warp_iterations]:
     started = time.perf_counter()
-    label = "scene" if tolerance is None else f"{tolerance:g}"
-    w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance, **common)
+    label = ("scene" if tolerance is None else f"{tolerance:g}") + ("" if cap is None else f"_it{cap}")
+    w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
+                 warp_iterations=cap, **common)
     row = compare(c, w)
-    row.update(warp_tolerance=tolerance, warp_wall_s=time.perf_counter() - started)
+    row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_wall_s=time.perf_counter() - started)
     runs.append(row)
-    print(f"\n  Warp solver tolerance {label}: {row['warp_wall_s']:.1f} s wall")
+    cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
+    print(f"\n  Warp solver tolerance {'scene' if tolerance is None else f'{tolerance:g}'}, {cap_text}:"
+          f" {row['warp_wall_s']:.1f} s wall")
     print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
           f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
     print_columns(row)

@@ -31,6 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     "--warp-tolerance", type=float, default=None,
     help="constraint-solver tolerance on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
   )
+  parser.add_argument(
+    "--warp-iterations", type=int, default=None,
+    help="solver iteration cap on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
+  )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
@@ -80,6 +84,7 @@ def run(args) -> int:
     backend=args.backend,
     device=args.device,
     warp_tolerance=args.warp_tolerance,
+    warp_iterations=args.warp_iterations,
     progress=not args.quiet,
   )
   print(summary(table))

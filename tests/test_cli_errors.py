@@ -120,19 +120,12 @@ def test_console_script_exit_code_without_traceback(tmp_path):
   assert len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("value", ["0", "-1e-4"])
-def test_bad_warp_tolerance(tmp_path, capsys, value):
-  code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--warp-tolerance={value}",
+@pytest.mark.parametrize(
+  "option, value", [("warp-tolerance", "0"), ("warp-tolerance", "-1e-4"), ("warp-iterations", "0"), ("warp-iterations", "-3")]
+)
+def test_bad_warp_solver_setting(tmp_path, capsys, option, value):
+  code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--{option}={value}",
                             "--out", str(tmp_path / "out"), "--quiet"])
   assert code == 2
-  assert len(err) == 1 and "warp-tolerance" in err[0], err
-  assert not (tmp_path / "out" / "results.parquet").exists()
-
-
-@pytest.mark.parametrize("value", ["0", "-3"])
-def test_bad_warp_iterations(tmp_path, capsys, value):
-  code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--warp-iterations={value}",
-                            "--out", str(tmp_path / "out"), "--quiet"])
-  assert code == 2
-  assert len(err) == 1 and "warp-iterations" in err[0], err
+  assert len(err) == 1 and option in err[0], err
   assert not (tmp_path / "out" / "results.parquet").exists()

@@ -13,7 +13,9 @@ class _Stop(Exception):
   pass
 
 
-def test_warp_tolerance_reaches_the_battery_batch(monkeypatch, tmp_path):
+@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100)])
+def test_warp_solver_setting_reaches_the_battery_batch(monkeypatch, tmp_path, setting, value):
+  other = {"tolerance": "iterations", "iterations": "tolerance"}[setting]
   seen = {}
 
   def battery(prepared, poses, protocol, **options):
@@ -22,30 +24,12 @@ def test_warp_tolerance_reaches_the_battery_batch(monkeypatch, tmp_path):
 
   monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
   hashes = []
-  for tolerance in (None, 1e-4):
-    out = tmp_path / f"run_{tolerance}"
+  for given in (None, value):
+    out = tmp_path / f"run_{given}"
     with pytest.raises(_Stop):
-      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", warp_tolerance=tolerance, out=out,
+      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", **{f"warp_{setting}": given}, out=out,
                progress=False)
-    assert seen["tolerance"] == tolerance and seen["nworld"] == 2
+    assert seen[setting] == given and seen[other] is None and seen["nworld"] == 2
     hashes.append((out / "config.hash").read_text())
-  # a resumed run never mixes grasps simulated at another solver tolerance
-  assert hashes[0] != hashes[1]
-
-
-def test_warp_iterations_reach_the_battery_batch(monkeypatch, tmp_path):
-  seen = {}
-
-  def battery(prepared, poses, protocol, **options):
-    seen.update(options)
-    raise _Stop
-
-  monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
-  hashes = []
-  for cap in (None, 100):
-    out = tmp_path / f"run_{cap}"
-    with pytest.raises(_Stop):
-      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", warp_iterations=cap, out=out, progress=False)
-    assert seen["iterations"] == cap and seen["tolerance"] is None
-    hashes.append((out / "config.hash").read_text())
+  # a resumed run never mixes grasps simulated at another solver tolerance or iteration cap
   assert hashes[0] != hashes[1]

@@ -55,6 +55,9 @@ return_tables() {  # per grasp, for analysis on the other machine
   done
 }
 
+# C's table alone (grasps.npy + c/results.parquet) is small enough to carry beside .dev2
+c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
+
 for stage in "$@"; do
   case "$stage" in
     aot)  # Warp's own cache location rule (WARP_CACHE_PATH, else the user cache folder)
@@ -73,13 +76,10 @@ for stage in "$@"; do
     steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
     parity)
-      # C's table alone (grasps.npy + c/results.parquet) is small enough to carry beside .dev2
-      c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
       run parity 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance ${PARITY_TOLERANCES:-1e-4 scene} \
         --json "$OUT/parity.json"
       return_tables ;;
     paritycap)
-      c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
       run paritycap 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
         --warp-iterations ${PARITY_CAPS:-100} --json "$OUT/paritycap.json"
       return_tables ;;

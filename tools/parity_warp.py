@@ -157,14 +157,15 @@ def main() -> None:
   runs = []
   for tolerance, cap in [(t, n) for t in args.warp_tolerance for n in args.warp_iterations]:
     started = time.perf_counter()
-    label = ("scene" if tolerance is None else f"{tolerance:g}") + ("" if cap is None else f"_it{cap}")
+    tol_text = "scene" if tolerance is None else f"{tolerance:g}"
+    label = tol_text + ("" if cap is None else f"_it{cap}")
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
                  warp_iterations=cap, **common)
     row = compare(c, w)
     row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_wall_s=time.perf_counter() - started)
     runs.append(row)
     cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
-    print(f"\n  Warp solver tolerance {'scene' if tolerance is None else f'{tolerance:g}'}, {cap_text}:"
+    print(f"\n  Warp solver tolerance {tol_text}, {cap_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
     print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
           f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")

@@ -81,6 +81,17 @@ def test_whole_battery_is_one_batch(warp_outcome):
   assert report.saturated_steps.shape == (len(POSES),)
 
 
+def test_solver_tally_is_consistent(warp_outcome):
+  # Each step's batch count is its slowest world's, so it bounds every world's sum; a step at the
+  # cap adds the cap's iterations; nothing exceeds the cap on every step.
+  report = warp_outcome.report
+  assert report.solver_iterations.shape == (len(POSES),) and np.all(report.solver_iterations > 0)
+  assert report.batch_solver_iterations >= report.solver_iterations.max()
+  assert report.batch_solver_iterations <= CPU_ITERATIONS * report.steps
+  assert np.all(report.solver_iterations >= CPU_ITERATIONS * report.saturated_steps)
+  assert 0 < report.mean_solver_iterations <= CPU_ITERATIONS
+
+
 def test_same_statuses_as_mujoco_c(c_results, warp_outcome):
   assert [r.status for r in c_results] == [GraspStatus.OK, GraspStatus.OK, GraspStatus.NO_CONTACT]
   assert [r.status for r in warp_outcome.results] == [r.status for r in c_results]

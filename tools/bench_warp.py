@@ -183,11 +183,12 @@ def bench_warp_steps(
       seconds = time.perf_counter() - started
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       peak = (wp.get_mempool_used_mem_high(device) - base) if device == "cuda" else 0
-      at_cap = batch.saturated.numpy()  # per world, steps whose solve stopped at the iteration cap
+      at_cap = batch.solver.saturated.numpy()  # per world, steps whose solve stopped at the iteration cap
       return dict(
         nworld=nworld, tolerance=tolerance, iterations=iterations, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
         buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
-        mean_solver_iterations=float(batch.d.solver_niter.numpy().mean()),
+        mean_solver_iterations=batch.solver.mean_iterations(),
+        batch_solver_iterations_per_step=int(batch.solver.batch_iterations.numpy()[0]) / stepped,
         worlds_at_cap=int(np.count_nonzero(at_cap)), world_steps_at_cap_share=float(at_cap.sum()) / (nworld * stepped),
         peak_memory_per_world=peak / nworld, sizes=vars(sizes).copy(),
       )
@@ -274,7 +275,8 @@ def main() -> None:
       print(
         f"  nworld {nworld:5d} tolerance {tol:>5s}: {row['world_steps_per_s']:9.0f} world-steps/s = {row['ratio_to_c_one_core']:6.1f}x one C core"
         f" (goal {GOAL_RATIO:g}x); {row['peak_memory_per_world'] / 2**20:7.2f} MiB/world;"
-        f" solver iterations {row['mean_solver_iterations']:.0f}; at the iteration cap: {row['worlds_at_cap']} worlds,"
+        f" solver iterations per world-step {row['mean_solver_iterations']:.0f}, per step of the batch (its slowest world)"
+        f" {row['batch_solver_iterations_per_step']:.0f}; at the iteration cap: {row['worlds_at_cap']} worlds,"
         f" {100 * row['world_steps_at_cap_share']:.1f} % of world-steps"
         f"{'; BUFFER OVERFLOW' if row['buffer_overflow'] else ''}"
       )
@@ -288,7 +290,9 @@ def main() -> None:
       def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
         print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
               f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
-              f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}", flush=True)
+              f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}; solver iterations per world-step"
+              f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}",
+              flush=True)
 
       results, runs, reports = warp_dynamic.run_battery_batch(
         wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance,
@@ -300,7 +304,9 @@ def main() -> None:
         statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
       phases = {
         key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
-                  saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory)
+                  saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,
+                  mean_solver_iterations=rep.mean_solver_iterations,
+                  batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1))
         for key, rep in reports.items()
       }
       units = STUDY["objects"] * STUDY["moduli"]
@@ -313,6 +319,7 @@ def main() -> None:
         print(
           f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
           f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
+          f"  solver iterations per world-step {ph['mean_solver_iterations']:.0f}, per batch step {ph['batch_solver_iterations_per_step']:.0f}"
         )
       print(
         f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "

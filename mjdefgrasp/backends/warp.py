@@ -207,9 +207,12 @@ class BatchReport:
   nworld: worlds in the one batch; device: Warp device; sizes: buffer sizes of the final run;
   reruns: (overflow bitmask, sizes before) of each run abandoned for an overflow; steps: steps of
   the final run; wall_time: [s], all runs; saturated_steps: per world, steps at which the solver
-  hit its iteration cap, shape (nworld,); other_overflows: bitmask of non-buffer overflows seen
-  (iterations, line search); peak_memory: device memory high-water mark [bytes] (CUDA mempool;
-  0 on the CPU).
+  hit its iteration cap, shape (nworld,); solver_iterations: per world, solver iterations summed
+  over its running steps, shape (nworld,); mean_solver_iterations: per running world-step;
+  batch_solver_iterations: the largest world's iterations summed over steps (the batch's solve
+  loop runs that long, see SolverTally); other_overflows:
+  bitmask of non-buffer overflows seen (iterations, line search); peak_memory: device memory
+  high-water mark [bytes] (CUDA mempool; 0 on the CPU).
   """
 
   nworld: int
@@ -219,6 +222,9 @@ class BatchReport:
   steps: int
   wall_time: float
   saturated_steps: np.ndarray
+  solver_iterations: np.ndarray
+  mean_solver_iterations: float
+  batch_solver_iterations: int
   other_overflows: int
   peak_memory: int
 
@@ -376,6 +382,9 @@ def simulate_pickup_batch(
     steps=batch.steps,
     wall_time=wall,
     saturated_steps=host["saturated"].copy(),
+    solver_iterations=host["iterations_run"].copy(),
+    mean_solver_iterations=host["mean_iterations"],
+    batch_solver_iterations=host["batch_iterations"],
     other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
@@ -586,6 +595,36 @@ class HandDrive:
     )
 
 
+class SolverTally:
+  """The constraint solver's work per step, counted on the device (no host sync).
+
+  saturated: per world, running steps whose solve stopped at the iteration cap, shape (nworld,);
+  iterations_run: per world, solver iterations summed over its running steps, shape (nworld,);
+  running_steps: per world, steps it ran, shape (nworld,); batch_iterations: shape (1,), the largest world's iterations summed over steps. MuJoCo Warp's
+  solve loops until no world is still iterating, so this, not the mean, is what the batch paid.
+  """
+
+  def __init__(self, nworld: int, iterations: int):
+    self.nworld, self.iterations = nworld, iterations
+    self.saturated = wp.zeros(nworld, dtype=int)
+    self.iterations_run = wp.zeros(nworld, dtype=int)
+    self.running_steps = wp.zeros(nworld, dtype=int)
+    self.batch_iterations = wp.zeros(1, dtype=int)
+    self._step_max = wp.zeros(1, dtype=int)
+
+  def record(self, d, phase, finished: int) -> None:
+    """After a step; a world counts as running while phase[w] != finished."""
+    wp.launch(
+      kernels.solver_tally_kernel, dim=self.nworld, inputs=[phase, finished, d.solver_niter, self.iterations],
+      outputs=[self.saturated, self.iterations_run, self.running_steps, self._step_max],
+    )
+    wp.launch(kernels.batch_tally_kernel, dim=1, inputs=[self._step_max], outputs=[self.batch_iterations])
+
+  def mean_iterations(self) -> float:
+    """Solver iterations per running world-step (host sync)."""
+    return float(self.iterations_run.numpy().sum()) / max(int(self.running_steps.numpy().sum()), 1)
+
+
 class _Batch:
   """One attempt: device buffers, the step sequence and the chunked loop (current Warp device)."""
 
@@ -671,7 +710,7 @@ class _Batch:
       lift_captured=ints(), end_time=wp.array(nan), lifted=ints(), held=ints(),
       capture_force=ints(), capture_lift=ints(), capture_end=ints(),
     )
-    self.saturated = ints()
+    self.solver = SolverTally(n, self.iterations)
     self.snap = {key: self._snapshot() for key in ("force", "lift", "end")}
     self.fork_offset = None if fork_delay is None else gm.protocol.pickup.lowering_time + float(fork_delay)
     if self.fork_offset is not None:
@@ -766,10 +805,7 @@ class _Batch:
       )
     if self.squeezed is not None:
       self._capture_squeezed()
-    wp.launch(
-      kernels.count_saturation_kernel, dim=self.nworld,
-      inputs=[ev["world_phase"], kernels.WORLD_DONE, d.solver_niter, self.iterations], outputs=[self.saturated],
-    )
+    self.solver.record(d, ev["world_phase"], kernels.WORLD_DONE)
 
   def _capture_fork(self) -> None:
     d, fk, s = self.d, self.fork, self.fork["snap"]
@@ -863,7 +899,10 @@ class _Batch:
     out.update({f"div_{k}": v.numpy() for k, v in self.div.items()})
     for key, snap in self.snap.items():
       out.update({f"{key}_{k}": v.numpy().astype(np.float64) for k, v in snap.items()})
-    out["saturated"] = self.saturated.numpy()
+    out["saturated"] = self.solver.saturated.numpy()
+    out["iterations_run"] = self.solver.iterations_run.numpy()
+    out["mean_iterations"] = self.solver.mean_iterations()
+    out["batch_iterations"] = int(self.solver.batch_iterations.numpy()[0])
     out["overflow"] = self.d.overflow.numpy()
     out["poses_world"] = self.poses_world
     if self.squeezed is not None:

@@ -85,8 +85,11 @@ _ANGLE_SLACK = 1e-9
 class DirectionBatchReport:
   """nworld: worlds of the one batch (grasps × directions); steps: steps run; sizes: buffer sizes
   of the final run; reruns: overflow bitmasks of abandoned runs; wall_time [s]; saturated_steps:
-  per world, steps at which the solver stopped at its iteration cap, shape (nworld,); peak_memory:
-  device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU)."""
+  per world, steps at which the solver stopped at its iteration cap, shape (nworld,);
+  solver_iterations: per world, solver iterations summed over its running steps, shape (nworld,);
+  mean_solver_iterations: per running world-step; batch_solver_iterations: the largest world's iterations summed over steps (what the batch's
+  solve loop ran, see warp.SolverTally); peak_memory: device memory high-water mark of the
+  process [bytes] (CUDA mempool; 0 on the CPU)."""
 
   nworld: int
   steps: int
@@ -94,6 +97,9 @@ class DirectionBatchReport:
   reruns: tuple[int, ...]
   wall_time: float
   saturated_steps: np.ndarray
+  solver_iterations: np.ndarray
+  mean_solver_iterations: float
+  batch_solver_iterations: int
   peak_memory: int
 
 
@@ -241,8 +247,7 @@ class _DirectionBatch:
     self.nvert = int(cmodel.flex_vertnum[gm.flex_id])
     self.step_counter = wp.zeros(1, dtype=int)
     self.done = wp.zeros(n, dtype=int)
-    self.saturated = wp.zeros(n, dtype=int)
-    self.iterations = int(self.m.opt.iterations)
+    self.solver = warp_backend.SolverTally(n, int(self.m.opt.iterations))
     self.diverged = wp.zeros(n, dtype=int)
     self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
     self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
@@ -270,10 +275,7 @@ class _DirectionBatch:
     self.hand.control(d)
     mjw.step(m, d)
     self.hand.sense(m, d)
-    wp.launch(
-      kernels.count_saturation_kernel, dim=self.nworld,
-      inputs=[self.done, 1, d.solver_niter, self.iterations], outputs=[self.saturated],
-    )
+    self.solver.record(d, self.done, 1)
     wp.launch(
       kernels.direction_events_kernel, dim=self.nworld,
       inputs=[self.step_counter, self.timestep, self.grace, d.qpos, d.qvel, c["count"]],
@@ -385,7 +387,9 @@ def run_direction_batch(
   results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
   report = DirectionBatchReport(
     nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall,
-    saturated_steps=batch.saturated.numpy(),
+    saturated_steps=batch.solver.saturated.numpy(),
+    solver_iterations=batch.solver.iterations_run.numpy(), mean_solver_iterations=batch.solver.mean_iterations(),
+    batch_solver_iterations=int(batch.solver.batch_iterations.numpy()[0]),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
   return results, report

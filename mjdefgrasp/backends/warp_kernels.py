@@ -602,18 +602,34 @@ def capture_contact_points_kernel(
 
 
 @wp.kernel
-def count_saturation_kernel(
+def solver_tally_kernel(
   phase: wp.array(dtype=int),
   finished: int,
   solver_niter: wp.array(dtype=int),
   iterations: int,
   saturated: wp.array(dtype=int),
+  iterations_run: wp.array(dtype=int),
+  running_steps: wp.array(dtype=int),
+  step_max: wp.array(dtype=int),
 ):
-  """Counts the steps at which a running world's solver stopped at the iteration cap; a world
-  runs while phase != finished (pickup: WORLD_DONE; direction worlds: done flag 1)."""
+  """Per running world (phase != finished; pickup: WORLD_DONE, direction worlds: done flag 1):
+  counts its steps, those whose solve stopped at the iteration cap, and its iterations. Over every
+  world: the step's largest count, which is how long the batch's solve loop ran."""
   w = wp.tid()
-  if phase[w] != finished and solver_niter[w] >= iterations:
-    saturated[w] = saturated[w] + 1
+  niter = solver_niter[w]
+  if phase[w] != finished:
+    iterations_run[w] = iterations_run[w] + niter
+    running_steps[w] = running_steps[w] + 1
+    if niter >= iterations:
+      saturated[w] = saturated[w] + 1
+  wp.atomic_max(step_max, 0, niter)
+
+
+@wp.kernel
+def batch_tally_kernel(step_max: wp.array(dtype=int), batch_iterations: wp.array(dtype=int)):
+  """Adds the step's largest iteration count to the batch's total and clears it for the next step."""
+  batch_iterations[0] = batch_iterations[0] + step_max[0]
+  step_max[0] = 0
 
 
 @wp.kernel

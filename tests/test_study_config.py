@@ -67,6 +67,9 @@ def test_command_line_overrides(tmp_path):
     ("protocol.squeeze.force_rule='magic'", "protocol.squeeze.force_rule must be one of"),
     ("material.young=1e5", "not material.young"),
     ("backend='cuda'", "unknown backend 'cuda'"),
+    ("gpus='x'", "gpus must be a whole number, got 'x'"),
+    ("units_per_gpu=1.5", "units_per_gpu must be a whole number, got 1.5"),
+    ("jobs=true", "jobs must be a whole number, got True"),
   ],
 )
 def test_bad_settings_are_named(tmp_path, override, message):

@@ -1,4 +1,5 @@
-"""A local Warp study uses every GPU of the host: one worker process per GPU, each pinned to its card.
+"""A local Warp study uses every GPU of the host: units_per_gpu worker processes per GPU (default
+one), each pinned to its card.
 
 The machines CI runs on have no GPU, so the pinning is checked on its own: the pool options
 `_run_local` uses give each spawned worker its own CUDA_VISIBLE_DEVICES.
@@ -12,6 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
+from mjdefgrasp.cli import study_commands
 from mjdefgrasp.dataset import study
 from mjdefgrasp.errors import InputError
 
@@ -32,14 +34,32 @@ def test_one_worker_per_visible_gpu(warp_config, monkeypatch):
     study.gpu_workers(dataclasses.replace(warp_config, gpus=8), pending=10)
   monkeypatch.setattr(study, "cuda_device_count", lambda: 0)
   assert study.gpu_workers(warp_config, pending=10) == 1  # no GPU: one worker (Warp's CPU device)
+  assert study.gpu_workers(dataclasses.replace(warp_config, units_per_gpu=3), pending=10) == 1
 
 
-def test_gpus_setting_is_read_and_validated(tmp_path):
+def test_several_workers_per_gpu(warp_config, monkeypatch):
+  monkeypatch.setattr(study, "cuda_device_count", lambda: 2)
+  shared = dataclasses.replace(warp_config, units_per_gpu=3)
+  assert study.gpu_workers(shared, pending=10) == 6
+  assert study.gpu_workers(shared, pending=4) == 4
+  assert study.gpu_workers(dataclasses.replace(shared, gpus=1), pending=10) == 3
+
+
+def test_gpu_settings_are_read_and_validated(tmp_path):
   path = write_study(tmp_path, "study")
-  path.write_text("gpus = 2\n" + path.read_text())  # a top-level key: before the first table
-  assert study.load_config(path).gpus == 2
-  with pytest.raises(InputError, match="gpus"):
-    dataclasses.replace(study.load_config(path), gpus=0)
+  path.write_text("gpus = 2\nunits_per_gpu = 4\n" + path.read_text())  # top-level keys: before the first table
+  config = study.load_config(path)
+  assert (config.gpus, config.units_per_gpu) == (2, 4)
+  assert study.config_hash(config) == study.config_hash(dataclasses.replace(config, units_per_gpu=1))  # results unchanged
+  for setting in ("gpus", "units_per_gpu"):
+    with pytest.raises(InputError, match=setting):
+      dataclasses.replace(config, **{setting: 0})
+
+
+def test_bad_units_per_gpu_is_one_line(tmp_path, capsys):
+  assert study_commands.main(["study", str(write_study(tmp_path, "study")), "--units-per-gpu", "0", "--dry-run"]) == 2
+  err = capsys.readouterr().err.strip()
+  assert err == "mjdefgrasp: error: --units-per-gpu must be at least 1, got 0"
 
 
 @pytest.mark.parametrize("visible", [None, "3,5"])
@@ -54,3 +74,14 @@ def test_each_worker_is_pinned_to_its_own_gpu(monkeypatch, visible):
     seen = dict(pool.map(pinned_device, [barrier, barrier]))
   assert len(seen) == 2
   assert sorted(seen.values()) == (["0", "1"] if visible is None else ["3", "5"])
+
+
+def test_workers_share_a_gpu_in_turn(monkeypatch):
+  # 2 cards, 2 workers each, 3 workers: cards are handed out in turn, never one card thrice
+  monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "3,5")
+  context = multiprocessing.get_context("spawn")
+  barrier = context.Manager().Barrier(3)
+  with ProcessPoolExecutor(max_workers=3, mp_context=context, **study.gpu_pool_options(2, per_gpu=2)) as pool:
+    seen = dict(pool.map(pinned_device, [barrier] * 3))
+  assert len(seen) == 3
+  assert sorted(seen.values()) == ["3", "3", "5"]

@@ -22,7 +22,11 @@ def add_study_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--dry-run", action="store_true", help="print the units, their state and the estimated cost; run nothing")
   parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run units as Ray tasks: auto, HOST:PORT, or local")
   parser.add_argument("--jobs", type=int, default=None, help="CPU cores to use locally (default: all)")
-  parser.add_argument("--gpus", type=int, default=None, help="GPUs of a local warp study, one worker each (default: all)")
+  parser.add_argument("--gpus", type=int, default=None, help="GPUs of a local warp study (default: all)")
+  parser.add_argument(
+    "--units-per-gpu", type=int, default=None,
+    help="warp units at once on each GPU, one worker process each (default 1; kernels overlap only under NVIDIA MPS)",
+  )
   parser.add_argument("--quiet", action="store_true", help="no per-grasp progress bars")
 
 
@@ -42,6 +46,10 @@ def run_study(args) -> int:
     if args.gpus < 1:
       raise InputError(f"--gpus must be at least 1, got {args.gpus}")
     config = dataclasses.replace(config, gpus=args.gpus)
+  if args.units_per_gpu is not None:
+    if args.units_per_gpu < 1:
+      raise InputError(f"--units-per-gpu must be at least 1, got {args.units_per_gpu}")
+    config = dataclasses.replace(config, units_per_gpu=args.units_per_gpu)
   report = study.run(config, ray_address=args.ray, dry_run=args.dry_run, progress=not args.quiet)
   if not args.dry_run:
     print(f"{len(report.units)} units: {len(report.skipped)} already finished, {len(report.ran)} run now")

@@ -104,7 +104,13 @@ class StudyConfig:
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
     jobs: CPU cores to use locally (None: all).
-    gpus: GPUs a local Warp study uses, one worker process each (None: every visible one).
+    gpus: GPUs a local Warp study uses (None: every visible one).
+    units_per_gpu: Warp units run at once on each GPU, one worker process each (Ray: each task
+      asks for 1/units_per_gpu of a GPU). A unit's batches of 50 to a few hundred worlds leave a
+      large card mostly idle and its CPU phases (meshing, MuJoCo C settling, model upload) leave
+      it idle altogether; several units share it. Kernels of different processes run side by side
+      only under NVIDIA MPS; without it the card time-slices between them and only those idle
+      phases overlap.
   """
 
   objects: tuple[ObjectSpec, ...]
@@ -119,6 +125,7 @@ class StudyConfig:
   out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
   jobs: int | None = None
   gpus: int | None = None
+  units_per_gpu: int = 1
 
   def __post_init__(self):
     if not self.objects:
@@ -142,6 +149,8 @@ class StudyConfig:
       raise InputError(f"jobs must be at least 1, got {self.jobs}")
     if self.gpus is not None and self.gpus < 1:
       raise InputError(f"gpus must be at least 1, got {self.gpus}")
+    if self.units_per_gpu < 1:
+      raise InputError(f"units_per_gpu must be at least 1, got {self.units_per_gpu}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -165,6 +174,7 @@ def units(config: StudyConfig) -> list[Unit]:
 
 _TOP_KEYS = frozenset({
   "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "dynamic", "out", "jobs", "gpus",
+  "units_per_gpu",
 })
 
 
@@ -259,21 +269,29 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   protocol = protocol_from_dict(dict(data.get("protocol", {})), source=source)
   dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
-  jobs = data.get("jobs")
-  gpus = data.get("gpus")
+
+  def count(key: str, default: int | None) -> int | None:  # 0 and absent both mean the default
+    value = data.get(key)
+    if value in (None, 0):
+      return default
+    if not isinstance(value, int) or isinstance(value, bool):
+      raise InputError(f"{source}: {key} must be a whole number, got {value!r}")
+    return value
+
   return StudyConfig(
     objects=tuple(objects),
     moduli=moduli,
     material=material,
     grasps=grasps,
     tests=tests,
-    seed=int(data.get("seed", 0)),
+    seed=count("seed", 0),
     backend=backend,
     protocol=protocol,
     dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
-    jobs=None if jobs in (None, 0) else int(jobs),
-    gpus=None if gpus in (None, 0) else int(gpus),
+    jobs=count("jobs", None),
+    gpus=count("gpus", None),
+    units_per_gpu=count("units_per_gpu", 1),
   )
 
 
@@ -708,27 +726,32 @@ def _pin_gpu(devices) -> None:
   os.environ["CUDA_VISIBLE_DEVICES"] = str(devices.get())
 
 
-def gpu_pool_options(workers: int) -> dict:
-  """ProcessPoolExecutor options pinning each of `workers` spawned processes to its own GPU (the
-  first `workers` of CUDA_VISIBLE_DEVICES, or devices 0 … workers − 1)."""
+def gpu_pool_options(cards: int, *, per_gpu: int = 1) -> dict:
+  """ProcessPoolExecutor options pinning each spawned process to a GPU: the `cards` first of
+  CUDA_VISIBLE_DEVICES (or devices 0 … cards − 1) in turn, at most `per_gpu` processes each."""
   import multiprocessing
 
   visible = os.environ.get("CUDA_VISIBLE_DEVICES")
-  ids = visible.split(",")[:workers] if visible else [str(i) for i in range(workers)]
+  ids = [d.strip() for d in visible.split(",")][:cards] if visible else [str(i) for i in range(cards)]
   devices = multiprocessing.get_context("spawn").Manager().Queue()
-  for device in ids:
-    devices.put(device.strip())
+  for _ in range(per_gpu):
+    for device in ids:
+      devices.put(device)
   return {"initializer": _pin_gpu, "initargs": (devices,)}
 
 
-def gpu_workers(config: StudyConfig, pending: int) -> int:
-  """Worker processes of a local Warp study: one per GPU (config.gpus or every visible one),
-  never more than the pending units."""
+def gpu_cards(config: StudyConfig) -> int:
+  """GPUs a local Warp study uses: config.gpus or every visible one (0 without CUDA)."""
   visible = cuda_device_count()
   if config.gpus is not None and config.gpus > max(visible, 1):
     raise InputError(f"gpus = {config.gpus} but this machine shows {visible} CUDA device(s)")
-  wanted = config.gpus if config.gpus is not None else visible
-  return max(1, min(wanted, pending))
+  return min(config.gpus, visible) if config.gpus is not None else visible
+
+
+def gpu_workers(config: StudyConfig, pending: int) -> int:
+  """Worker processes of a local Warp study: units_per_gpu per GPU, never more than the pending
+  units; one without CUDA (Warp's CPU device)."""
+  return max(1, min(gpu_cards(config) * config.units_per_gpu, pending))
 
 
 def _run_local(config, layout, pending, grasps, progress, publish_output) -> None:
@@ -738,10 +761,10 @@ def _run_local(config, layout, pending, grasps, progress, publish_output) -> Non
   cores = config.jobs or os.cpu_count() or 1
   pool_options = {}
   if config.backend is Backend.WARP:
-    # one process per GPU, each pinned to its own card; units queue on the workers
+    # units_per_gpu processes per GPU, each pinned to its card; units queue on the workers
     at_once, jobs = gpu_workers(config, len(pending)), 1
     if at_once > 1:
-      pool_options = gpu_pool_options(at_once)
+      pool_options = gpu_pool_options(min(gpu_cards(config), at_once), per_gpu=config.units_per_gpu)
   else:
     at_once, jobs = parallelism(len(pending), grasps, cores)
   if at_once == 1:
@@ -769,7 +792,7 @@ def _run_ray(config, layout, pending, grasps, address, publish_output) -> None:
   cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
   node_cpus = max([int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")] or [1])
   if config.backend is Backend.WARP:
-    cpus, gpus = 1, 1
+    cpus, gpus = 1, 1 / config.units_per_gpu
   else:
     _, cpus = parallelism(len(pending), grasps, cluster_cpus)
     cpus, gpus = max(1, min(cpus, node_cpus)), 0

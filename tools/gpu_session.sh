@@ -13,7 +13,7 @@
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
 #   bash tools/gpu_session.sh caps           # world-steps/s of the 300-node box at 2,048 worlds ($CAPS_NWORLD),
 #                                            # tolerance 1e-4, solver iteration caps scene (1,000) / 200 / 100 / 50
-#   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration cap(s) $PARITY_CAPS (100)
+#   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration caps $PARITY_CAPS ("100 200")
 #   (BATTERY_ITERATIONS=100 runs the battery at that cap)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
@@ -81,7 +81,7 @@ for stage in "$@"; do
       return_tables ;;
     paritycap)
       run paritycap 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
-        --warp-iterations ${PARITY_CAPS:-100} --json "$OUT/paritycap.json"
+        --warp-iterations ${PARITY_CAPS:-100 200} --json "$OUT/paritycap.json"
       return_tables ;;
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \

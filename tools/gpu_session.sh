@@ -12,7 +12,8 @@
 #                                            # (BATTERY_LIMIT=S cuts it sooner: the batches that ended are printed;
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
 #   bash tools/gpu_session.sh caps           # world-steps/s of the 300-node box at 2,048 worlds ($CAPS_NWORLD),
-#                                            # tolerance 1e-4, solver iteration caps scene (1,000) / 200 / 100 / 50
+#                                            # tolerance 1e-4, solver iteration caps $CAPS_ITERATIONS
+#                                            # (default "scene 200 100 50"; scene = 1,000)
 #   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration caps $PARITY_CAPS ("100 200")
 #   (BATTERY_ITERATIONS=100 runs the battery at that cap)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
@@ -71,7 +72,7 @@ for stage in "$@"; do
     steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
     # A batch's solve iterates until its slowest world stops: the cost of the cap's tail
-    caps) run caps 300 tools/bench_warp.py --objects box300 --nworld ${CAPS_NWORLD:-2048} --tolerance 1e-4 --iterations scene 200 100 50 \
+    caps) run caps 300 tools/bench_warp.py --objects box300 --nworld ${CAPS_NWORLD:-2048} --tolerance 1e-4 --iterations ${CAPS_ITERATIONS:-scene 200 100 50} \
             --steps 20 --warmup 10 --grasps 0 --c-seconds 2 --json "$OUT/caps.json" ;;
     steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;

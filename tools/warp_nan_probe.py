@@ -1,0 +1,122 @@
+"""Where a Warp grasp first turns non-finite: one pickup world stepped with a host check per step.
+
+The Warp backend marks a world whose state turns NaN as `sim_failed` ("non-finite state"); this
+tool finds the step and the stage. It builds the scene as `mjdefgrasp.evaluate` does, runs grasp
+--index of --grasps (a grasp file, e.g. tools/parity_warp.py's grasps.npy) through the pickup
+batch, one world, and after every step checks the state on the host. At the first non-finite
+step it prints which Data arrays hold NaN/inf, whether the constraint rows' inputs (Jacobian,
+D, aref) were finite when the solver produced non-finite forces, and the contacts of those rows
+(geoms or flex element/vertex, distance, normal), then stops.
+
+  PYTHONPATH=. python tools/warp_nan_probe.py --grasps .parity/prism50/grasps.npy --index 3 \
+      [--object prism] [--young 2e5] [--tolerance 1e-4] [--iterations 100] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import mujoco
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.grasps.io import load_grasps  # noqa: E402
+from mjdefgrasp.material import Material  # noqa: E402
+from mjdefgrasp.mesh.source import load_object  # noqa: E402
+from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
+from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
+from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
+
+STATE = ("qpos", "qvel", "qacc", "qfrc_passive", "qfrc_actuator", "qfrc_smooth", "qfrc_constraint", "ctrl", "flexvert_xpos")
+CONSTRAINT_TYPES = {0: "equality", 1: "dof friction", 2: "tendon friction", 3: "joint limit", 4: "tendon limit",
+                    5: "frictionless contact", 6: "pyramidal contact", 7: "elliptic contact"}
+
+
+class _Stop(Exception):
+  pass
+
+
+def _jacobian_rows(d, nefc: int) -> np.ndarray:
+  """The Jacobian entries of the step's nefc rows (dense or sparse storage; later rows are stale)."""
+  j = d.efc.J.numpy()[0]
+  if j.shape[0] > 1:  # dense: (njmax_pad, nv_pad)
+    return j[:nefc]
+  end = int(d.efc.J_rowadr.numpy()[0, nefc - 1] + d.efc.J_rownnz.numpy()[0, nefc - 1]) if nefc else 0
+  return j[0, :end]
+
+
+def _report(d, model, step: int) -> None:
+  bad = [name for name in STATE if not np.all(np.isfinite(getattr(d, name).numpy()))]
+  nefc = int(d.nefc.numpy()[0])
+  force = d.efc.force.numpy()[0, :nefc]
+  rows = np.flatnonzero(~np.isfinite(force))
+  print(f"step {step}, t = {float(d.time.numpy()[0]):.4f} s: non-finite {bad}; solver iterations"
+        f" {int(d.solver_niter.numpy()[0])}; {len(rows)} of {nefc} constraint forces non-finite")
+  inputs = {name: getattr(d.efc, name).numpy()[0] for name in ("D", "aref", "pos", "vel")}
+  for name, values in inputs.items():
+    print(f"  efc.{name} finite over all rows: {bool(np.all(np.isfinite(values[:nefc])))}")
+  print(f"  efc.J finite over the step's rows: {bool(np.all(np.isfinite(_jacobian_rows(d, nefc))))}")
+  types = d.efc.type.numpy()[0, :nefc]
+  kinds = {CONSTRAINT_TYPES.get(int(t), str(t)): int(np.count_nonzero(types[rows] == t)) for t in np.unique(types[rows])}
+  print(f"  non-finite rows by type: {kinds}")
+  ncon = int(d.nacon.numpy()[0])
+  address = d.contact.efc_address.numpy()[:ncon]
+  hit = [c for c in range(ncon) if np.any(np.isin(address[c][address[c] >= 0], rows))]
+  geom, flex, elem, vert = (getattr(d.contact, k).numpy()[:ncon] for k in ("geom", "flex", "elem", "vert"))
+  dist, frame = d.contact.dist.numpy()[:ncon], d.contact.frame.numpy()[:ncon]
+  print(f"  {len(hit)} of {ncon} contacts feed those rows:")
+  names = {g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in np.unique(geom[hit]) if g >= 0} if hit else {}
+  print(f"    geoms among them: {names}; kinds: {sorted({('elem' if e.max() >= 0 else 'vert') for e in elem[hit]})}")
+  for c in hit[:6]:
+    normal = frame[c][0]
+    print(f"    contact {c}: geom {geom[c].tolist()} flex {flex[c].tolist()} elem {elem[c].tolist()} vert {vert[c].tolist()}"
+          f" dist {dist[c]:.3g} m |normal| {np.linalg.norm(normal):.4f}")
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--grasps", type=pathlib.Path, required=True, help="grasp file (.npy/.h5/.csv, mesh frame)")
+  parser.add_argument("--index", type=int, default=0, help="which grasp of the file")
+  parser.add_argument("--object", default="prism")
+  parser.add_argument("--young", type=float, default=2e5)
+  parser.add_argument("--tolerance", type=float, default=None, help="Warp solver tolerance (default: the scene's)")
+  parser.add_argument("--iterations", type=int, default=None, help="Warp solver iteration cap (default: the scene's)")
+  parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+  args = parser.parse_args()
+  poses = load_grasps(args.grasps).poses
+  if not 0 <= args.index < len(poses):
+    sys.exit(f"warp_nan_probe: --index must be in [0, {len(poses)}), got {args.index}")
+  scene = build_scene(load_object(args.object, tetra=TetraConfig()), Material(young=args.young), config=SceneConfig())
+  protocol = ProtocolConfig()
+  prepared = warp_backend.prepare(scene, protocol)
+  step = warp_backend._Batch._step
+  count = [0]
+
+  def checked_step(batch, check: bool) -> None:
+    step(batch, check)
+    count[0] += 1
+    if not all(np.all(np.isfinite(getattr(batch.d, name).numpy())) for name in STATE):
+      _report(batch.d, prepared.model, count[0])
+      raise _Stop
+
+  warp_backend._Batch._step = checked_step  # host checks per step: this tool only, never the backend
+  try:
+    outcome = warp_backend.simulate_pickup_batch(
+      prepared, poses[args.index : args.index + 1], protocol, device=args.device,
+      chunk_steps=warp_backend.CHECK_EVERY, capture_graph=False, tolerance=args.tolerance, iterations=args.iterations,
+    )
+  except _Stop:
+    return
+  finally:
+    warp_backend._Batch._step = step
+  result = outcome.results[0]
+  print(f"no non-finite state in {count[0]} steps: {result.status.value} {result.failure_reason or ''}")
+
+
+if __name__ == "__main__":
+  main()

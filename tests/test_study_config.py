@@ -70,6 +70,7 @@ def test_command_line_overrides(tmp_path):
     ("gpus='x'", "gpus must be a whole number, got 'x'"),
     ("units_per_gpu=1.5", "units_per_gpu must be a whole number, got 1.5"),
     ("jobs=true", "jobs must be a whole number, got True"),
+    ("units_per_gpu=0", "units_per_gpu must be at least 1, got 0"),
   ],
 )
 def test_bad_settings_are_named(tmp_path, override, message):

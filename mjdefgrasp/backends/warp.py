@@ -600,8 +600,9 @@ class SolverTally:
 
   saturated: per world, running steps whose solve stopped at the iteration cap, shape (nworld,);
   iterations_run: per world, solver iterations summed over its running steps, shape (nworld,);
-  running_steps: per world, steps it ran, shape (nworld,); batch_iterations: shape (1,), the largest world's iterations summed over steps. MuJoCo Warp's
-  solve loops until no world is still iterating, so this, not the mean, is what the batch paid.
+  running_steps: per world, steps it ran, shape (nworld,); batch_iterations: shape (1,), the
+  largest world's iterations summed over steps. MuJoCo Warp's solve loops until no world is still
+  iterating, so this, not the mean, is what the batch paid.
   """
 
   def __init__(self, nworld: int, iterations: int):

@@ -87,9 +87,9 @@ class DirectionBatchReport:
   of the final run; reruns: overflow bitmasks of abandoned runs; wall_time [s]; saturated_steps:
   per world, steps at which the solver stopped at its iteration cap, shape (nworld,);
   solver_iterations: per world, solver iterations summed over its running steps, shape (nworld,);
-  mean_solver_iterations: per running world-step; batch_solver_iterations: the largest world's iterations summed over steps (what the batch's
-  solve loop ran, see warp.SolverTally); peak_memory: device memory high-water mark of the
-  process [bytes] (CUDA mempool; 0 on the CPU)."""
+  mean_solver_iterations: per running world-step; batch_solver_iterations: the largest world's
+  iterations summed over steps (what the batch's solve loop ran, see warp.SolverTally);
+  peak_memory: device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU)."""
 
   nworld: int
   steps: int

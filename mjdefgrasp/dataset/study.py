@@ -270,13 +270,13 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
 
-  def count(key: str, default: int | None) -> int | None:  # 0 and absent both mean the default
+  def count(key: str, default: int | None, *, zero_is_default: bool = False) -> int | None:
     value = data.get(key)
-    if value in (None, 0):
+    if value is None:
       return default
     if not isinstance(value, int) or isinstance(value, bool):
       raise InputError(f"{source}: {key} must be a whole number, got {value!r}")
-    return value
+    return default if zero_is_default and value == 0 else value
 
   return StudyConfig(
     objects=tuple(objects),
@@ -289,8 +289,8 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     protocol=protocol,
     dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
-    jobs=count("jobs", None),
-    gpus=count("gpus", None),
+    jobs=count("jobs", None, zero_is_default=True),  # 0: every core / every GPU
+    gpus=count("gpus", None, zero_is_default=True),
     units_per_gpu=count("units_per_gpu", 1),
   )
 

@@ -4,7 +4,7 @@ The Warp backend marks a world whose state turns NaN as `sim_failed` ("non-finit
 tool finds the step and the stage. It builds the scene as `mjdefgrasp.evaluate` does, runs grasp
 --index of --grasps (a grasp file, e.g. tools/parity_warp.py's grasps.npy) through the pickup
 batch, one world, and after every step checks the state on the host. At the first non-finite
-step it prints which Data arrays hold NaN/inf, whether the constraint rows' inputs (Jacobian,
+step it prints the largest speed of the step before, which Data arrays hold NaN/inf, whether the constraint rows' inputs (Jacobian,
 D, aref) were finite when the solver produced non-finite forces, and the contacts of those rows
 (geoms or flex element/vertex, distance, normal), then stops.
 
@@ -33,8 +33,6 @@ from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
 from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
 
 STATE = ("qpos", "qvel", "qacc", "qfrc_passive", "qfrc_actuator", "qfrc_smooth", "qfrc_constraint", "ctrl", "flexvert_xpos")
-CONSTRAINT_TYPES = {0: "equality", 1: "dof friction", 2: "tendon friction", 3: "joint limit", 4: "tendon limit",
-                    5: "frictionless contact", 6: "pyramidal contact", 7: "elliptic contact"}
 
 
 class _Stop(Exception):
@@ -62,7 +60,7 @@ def _report(d, model, step: int) -> None:
     print(f"  efc.{name} finite over all rows: {bool(np.all(np.isfinite(values[:nefc])))}")
   print(f"  efc.J finite over the step's rows: {bool(np.all(np.isfinite(_jacobian_rows(d, nefc))))}")
   types = d.efc.type.numpy()[0, :nefc]
-  kinds = {CONSTRAINT_TYPES.get(int(t), str(t)): int(np.count_nonzero(types[rows] == t)) for t in np.unique(types[rows])}
+  kinds = {mujoco.mjtConstraint(int(t)).name: int(np.count_nonzero(types[rows] == t)) for t in np.unique(types[rows])}
   print(f"  non-finite rows by type: {kinds}")
   ncon = int(d.nacon.numpy()[0])
   address = d.contact.efc_address.numpy()[:ncon]
@@ -95,14 +93,16 @@ def main() -> None:
   protocol = ProtocolConfig()
   prepared = warp_backend.prepare(scene, protocol)
   step = warp_backend._Batch._step
-  count = [0]
+  count, speed = [0], [0.0]  # steps taken; the largest |qvel| [m/s or rad/s] of the last finite step
 
   def checked_step(batch, check: bool) -> None:
     step(batch, check)
     count[0] += 1
     if not all(np.all(np.isfinite(getattr(batch.d, name).numpy())) for name in STATE):
+      print(f"step {count[0] - 1}: every state array finite, largest |qvel| {speed[0]:.3g}")
       _report(batch.d, prepared.model, count[0])
       raise _Stop
+    speed[0] = float(np.abs(batch.d.qvel.numpy()).max())
 
   warp_backend._Batch._step = checked_step  # host checks per step: this tool only, never the backend
   try:

@@ -381,10 +381,7 @@ def simulate_pickup_batch(
     reruns=tuple(reruns),
     steps=batch.steps,
     wall_time=wall,
-    saturated_steps=host["saturated"].copy(),
-    solver_iterations=host["iterations_run"].copy(),
-    mean_solver_iterations=host["mean_iterations"],
-    batch_solver_iterations=host["batch_iterations"],
+    **host["solver"],
     other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
@@ -621,9 +618,15 @@ class SolverTally:
     )
     wp.launch(kernels.batch_tally_kernel, dim=1, inputs=[self._step_max], outputs=[self.batch_iterations])
 
-  def mean_iterations(self) -> float:
-    """Solver iterations per running world-step (host sync)."""
-    return float(self.iterations_run.numpy().sum()) / max(int(self.running_steps.numpy().sum()), 1)
+  def summary(self) -> dict:
+    """The batch reports' fields (host sync): saturated_steps and solver_iterations per world,
+    mean_solver_iterations per running world-step, batch_solver_iterations."""
+    iterations_run = self.iterations_run.numpy()
+    return dict(
+      saturated_steps=self.saturated.numpy(), solver_iterations=iterations_run,
+      mean_solver_iterations=float(iterations_run.sum()) / max(int(self.running_steps.numpy().sum()), 1),
+      batch_solver_iterations=int(self.batch_iterations.numpy()[0]),
+    )
 
 
 class _Batch:
@@ -676,7 +679,6 @@ class _Batch:
     if hold_time is not None:
       self.pickup_params.hold_time = float(hold_time)
     self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
-    self.iterations = int(self.m.opt.iterations)
     self.ids = ids
     self.hand = HandDrive(model, gm, n, poses_world)
     self.target, self.contacts, self.finger_geoms = self.hand.target, self.hand.contacts, self.hand.finger_geoms
@@ -711,7 +713,7 @@ class _Batch:
       lift_captured=ints(), end_time=wp.array(nan), lifted=ints(), held=ints(),
       capture_force=ints(), capture_lift=ints(), capture_end=ints(),
     )
-    self.solver = SolverTally(n, self.iterations)
+    self.solver = SolverTally(n, int(self.m.opt.iterations))
     self.snap = {key: self._snapshot() for key in ("force", "lift", "end")}
     self.fork_offset = None if fork_delay is None else gm.protocol.pickup.lowering_time + float(fork_delay)
     if self.fork_offset is not None:
@@ -900,10 +902,7 @@ class _Batch:
     out.update({f"div_{k}": v.numpy() for k, v in self.div.items()})
     for key, snap in self.snap.items():
       out.update({f"{key}_{k}": v.numpy().astype(np.float64) for k, v in snap.items()})
-    out["saturated"] = self.solver.saturated.numpy()
-    out["iterations_run"] = self.solver.iterations_run.numpy()
-    out["mean_iterations"] = self.solver.mean_iterations()
-    out["batch_iterations"] = int(self.solver.batch_iterations.numpy()[0])
+    out["solver"] = self.solver.summary()
     out["overflow"] = self.d.overflow.numpy()
     out["poses_world"] = self.poses_world
     if self.squeezed is not None:
@@ -954,7 +953,7 @@ def _result(wgm: WarpGraspModel, host: dict, w: int, wall_share: float) -> Picku
   end = host["ev_end_time"][w]
   result.sim_time = float(end) if np.isfinite(end) else 0.0
   result.wall_time = wall_share
-  result.solver_warnings = int(host["saturated"][w])
+  result.solver_warnings = int(host["solver"]["saturated_steps"][w])
   return result
 
 

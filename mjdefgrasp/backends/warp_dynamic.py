@@ -387,9 +387,7 @@ def run_direction_batch(
   results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
   report = DirectionBatchReport(
     nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall,
-    saturated_steps=batch.solver.saturated.numpy(),
-    solver_iterations=batch.solver.iterations_run.numpy(), mean_solver_iterations=batch.solver.mean_iterations(),
-    batch_solver_iterations=int(batch.solver.batch_iterations.numpy()[0]),
+    **batch.solver.summary(),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
   return results, report

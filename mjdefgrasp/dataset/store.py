@@ -2,11 +2,13 @@
 
 A killed run loses nothing already finished: each grasp's record lands in ``partial/`` through a
 temporary file and a rename, and a re-run with the same configuration skips the grasps found
-there. ``finalize`` then writes the user-facing files, again each through a rename.
+there. ``finalize`` then writes the user-facing files, again each through a rename. A killed
+writer's temporary is removed when its path is written again on resume.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import pathlib
@@ -69,9 +71,12 @@ class ResultStore:
   def save_grasp(self, unit: str, grasp_id: int, row: dict, arrays: dict[str, np.ndarray]) -> None:
     path = self._grasp_file(unit, grasp_id)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, __row__=np.array(json.dumps(row, default=_json_default)), **arrays)
-    os.replace(tmp, path)
+
+    def write(p):
+      with open(p, "wb") as f:  # a file object, so that savez adds no ".npz" to the temporary's name
+        np.savez(f, __row__=np.array(json.dumps(row, default=_json_default)), **arrays)
+
+    atomic_write(path, write)
 
   def load_unit(self, unit: str) -> tuple[list[dict], list[dict[str, np.ndarray]]]:
     rows, arrays = [], []
@@ -143,14 +148,48 @@ def _write_h5(path: pathlib.Path, rows: list[dict], arrays: list[dict[str, np.nd
 
 
 def atomic_write(path: pathlib.Path, write) -> None:
-  """Calls write(tmp) then renames tmp onto path, so readers never see a partial file."""
-  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+  """Calls write(tmp) then renames tmp onto path, so readers never see a partial file.
+
+  A writer killed before its rename leaves its temporary behind. Every output path is written
+  again when a killed run resumes (its grasp, unit or table is redone), so the next writer of
+  the path removes those orphans once its own file is in place. Each path has one writer at a
+  time; a temporary whose writer is still a live process on this host is left alone all the same.
+  """
+  tmp = path.with_name(f"{_TEMPORARY_PREFIX}{path.name}.{os.getpid()}{_TEMPORARY_SUFFIX}")
   try:
     write(tmp)
     os.replace(tmp, path)
   finally:
     if tmp.exists():
       tmp.unlink()
+  remove_orphaned_temporaries(path)
+
+
+_TEMPORARY_PREFIX, _TEMPORARY_SUFFIX = ".", ".tmp"
+
+
+def remove_orphaned_temporaries(path: pathlib.Path) -> list[pathlib.Path]:
+  """Removes temporaries of path left by writers that are no longer running; returns them."""
+  prefix = f"{_TEMPORARY_PREFIX}{path.name}."
+  removed = []
+  for tmp in path.parent.glob(f"{glob.escape(prefix)}*{_TEMPORARY_SUFFIX}"):
+    pid = tmp.name[len(prefix) : -len(_TEMPORARY_SUFFIX)]
+    if pid.isdigit() and not _process_is_running(int(pid)):
+      tmp.unlink(missing_ok=True)
+      removed.append(tmp)
+  return removed
+
+
+def _process_is_running(pid: int) -> bool:
+  if pid == os.getpid():
+    return True
+  try:
+    os.kill(pid, 0)  # signal 0 only asks whether the process exists
+  except ProcessLookupError:
+    return False
+  except OSError:  # it exists but belongs to another user, or the platform cannot tell
+    return True
+  return True
 
 
 def _json_default(value):

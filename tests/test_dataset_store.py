@@ -11,6 +11,7 @@ import textwrap
 import time
 
 import numpy as np
+import pytest
 
 from mjdefgrasp.dataset import store
 
@@ -74,6 +75,19 @@ def test_orphans_of_other_paths_and_foreign_names_are_kept(tmp_path):
   orphan.write_text("x")
   assert store.remove_orphaned_temporaries(target) == [orphan]
   assert all(path.exists() for path in kept)
+
+
+@pytest.mark.skipif(not pathlib.Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_temporary_of_an_unreaped_killed_writer_is_removed(tmp_path):
+  # A SIGKILLed study's workers are adopted by PID 1; a container's PID 1 may never reap them.
+  zombie = subprocess.Popen([sys.executable, "-c", "pass"])
+  os.waitid(os.P_PID, zombie.pid, os.WEXITED | os.WNOWAIT)  # exited, not reaped: a zombie
+  try:
+    orphan = tmp_path / f".a.h5.{zombie.pid}.tmp"
+    orphan.write_text("x")
+    assert store.remove_orphaned_temporaries(tmp_path / "a.h5") == [orphan]
+  finally:
+    zombie.wait()
 
 
 def test_saved_grasp_round_trips_through_its_temporary(tmp_path):

@@ -20,35 +20,52 @@ KILL_TIMEOUT = 300.0  # [s] the first unit must be published by then
 POLL = 0.1  # [s]
 
 
-def _start(config: pathlib.Path) -> subprocess.Popen:
+def _start(config: pathlib.Path, log: pathlib.Path) -> subprocess.Popen:
+  """The study in a session of its own (so one killpg takes its workers too), writing to log:
+  a pipe nobody reads while the test polls could fill and stall the study."""
   env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")]))
-  return subprocess.Popen(
-    [sys.executable, "-m", "mjdefgrasp.cli.study_commands", "study", str(config), "--quiet", "--jobs", "2"],
-    cwd=config.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-  )
+  with open(log, "wb") as out:
+    return subprocess.Popen(
+      [sys.executable, "-m", "mjdefgrasp.cli.study_commands", "study", str(config), "--quiet", "--jobs", "2"],
+      cwd=config.parent, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+    )
+
+
+def _kill(process: subprocess.Popen) -> None:
+  try:
+    os.killpg(process.pid, signal.SIGKILL)  # the study and its worker processes
+  except ProcessLookupError:
+    pass
+  process.wait()
 
 
 def _run(config: pathlib.Path) -> str:
-  process = _start(config)
-  output, _ = process.communicate(timeout=KILL_TIMEOUT)
-  assert process.returncode == 0, output.decode()
-  return output.decode()
+  log = config.parent / f"run-{time.monotonic_ns()}.log"
+  process = _start(config, log)
+  try:
+    process.wait(timeout=KILL_TIMEOUT)
+  except subprocess.TimeoutExpired:  # a study left running would load the machine for every later test
+    _kill(process)
+    raise
+  output = log.read_text()
+  assert process.returncode == 0, output
+  return output
 
 
 @pytest.mark.slow
 def test_killed_study_resumes_to_the_uninterrupted_dataset(tmp_path):
   killed_cfg = write_study(tmp_path / "killed", "study")
   root = killed_cfg.parent / "study"
-  process = _start(killed_cfg)
+  log = killed_cfg.parent / "killed.log"
+  process = _start(killed_cfg, log)
   deadline = time.monotonic() + KILL_TIMEOUT
   try:
     while not list((root / study.MANIFEST_DIR).glob("*.json")):
-      assert process.poll() is None, process.stdout.read().decode()
+      assert process.poll() is None, log.read_text()
       assert time.monotonic() < deadline, "no unit finished in time"
       time.sleep(POLL)
   finally:
-    os.killpg(process.pid, signal.SIGKILL)  # the study and its worker processes, mid-run
-    process.wait()
+    _kill(process)  # mid-run
   finished_before = {p.stem for p in (root / study.MANIFEST_DIR).glob("*.json")}
   assert 1 <= len(finished_before) < len(UNITS)
 

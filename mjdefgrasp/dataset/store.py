@@ -57,7 +57,7 @@ class ResultStore:
       raise InputError(
         f"{self.root} holds results of a different configuration; choose another --out or delete it"
       )
-    marker.write_text(config_hash + "\n")
+    atomic_write(marker, lambda p: p.write_text(config_hash + "\n"))
 
   def _grasp_file(self, unit: str, grasp_id: int) -> pathlib.Path:
     return self.partial / unit / f"grasp_{grasp_id:05d}.npz"
@@ -189,7 +189,12 @@ def _process_is_running(pid: int) -> bool:
     return False
   except OSError:  # it exists but belongs to another user, or the platform cannot tell
     return True
-  return True
+  # A killed worker whose new parent never reaps it stays a zombie, which signal 0 still finds.
+  try:
+    stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
+  except OSError:
+    return True
+  return stat[stat.rindex(")") + 2 :].split(maxsplit=1)[0] not in ("Z", "X")
 
 
 def _json_default(value):

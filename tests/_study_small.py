@@ -38,6 +38,7 @@ pickup.hold_time = 0.05
 
 UNITS = ("cone_E2e5", "cone_E2e6", "prism_E2e5", "prism_E2e6")
 TIMING_COLUMNS = ["wall_time"]
+BARRIER_TIMEOUT = 300.0  # [s] every spawned worker imports the whole stack first; a guard against a hang
 
 
 def write_study(folder: pathlib.Path, out: str) -> pathlib.Path:
@@ -71,5 +72,5 @@ def pinned_device(barrier) -> tuple[int, str | None]:
   """(pid, CUDA_VISIBLE_DEVICES) of the worker running this, once every worker holds a task."""
   import os
 
-  barrier.wait(timeout=60)
+  barrier.wait(timeout=BARRIER_TIMEOUT)
   return os.getpid(), os.environ.get("CUDA_VISIBLE_DEVICES")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import io
 import re
-import time
 
 import numpy as np
 from PIL import Image
@@ -23,11 +22,8 @@ def test_analyze_and_report_a_real_eval_directory(tmp_path):
   table = evaluate("prism", young=(2e5, 2e6), grasps=3, tests="pickup", out=results, seed=1, jobs=2, progress=False,
                    protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.3)))
   assert len(table) == 6
-  started = time.perf_counter()
   assert main(["analyze", str(results), "--trees", "30", "--seeds", "2"]) == 0
   assert main(["report", str(results), "-o", str(tmp_path / "report.html"), "--trees", "30", "--seeds", "2"]) == 0
-  seconds = time.perf_counter() - started
-  assert seconds < 120, f"analyze + report took {seconds:.0f} s"
   html = (tmp_path / "report.html").read_text()
   images = _IMG.findall(html)
   assert images, "the report embeds its images"

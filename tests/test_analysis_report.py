@@ -22,7 +22,7 @@ from mjdefgrasp.cli import analysis_commands
 from mjdefgrasp.dataset import schema
 
 MIN_PIXEL_VARIANCE = 20.0  # [8-bit grey levels²]: a blank or single-colour image is far below
-BROWSER_TIMEOUT = 90  # [s]
+BROWSER_TIMEOUT = 300  # [s] a guard against a hung browser on a loaded machine, not a speed target
 _IMG = re.compile(r'<img src="data:(image/[a-z+]+);base64,([A-Za-z0-9+/=]+)"')
 _CHECK_SCRIPT = (
   "<script>window.addEventListener('load',()=>{const im=[...document.images];"
@@ -98,14 +98,19 @@ def test_report_opens_in_headless_chromium(report, tmp_path):
     pytest.skip("chromium not installed (apt-get install -y chromium)")
   page = tmp_path / "check.html"
   page.write_text(report["html"].read_text().replace("</body>", _CHECK_SCRIPT + "</body>"))
-  command = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000"]
+  # Containers give /dev/shm tens of MB, less than a page of embedded images; a profile of its own
+  # keeps the browser off HOME and off any other run's profile lock.
+  command = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+             f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=10000"]
   dom = subprocess.run([*command, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=BROWSER_TIMEOUT)
   match = re.search(r"loaded (\d+) of (\d+)", dom.stdout)
   assert match, dom.stderr[-2000:]
   loaded, total = int(match[1]), int(match[2])
   assert total > 0 and loaded == total
   shot = tmp_path / "page.png"
-  subprocess.run([*command, f"--screenshot={shot}", "--window-size=1200,2000", report["html"].as_uri()],
-                 capture_output=True, timeout=BROWSER_TIMEOUT, check=True)
+  # Judged by the picture it writes: headless Chromium can exit non-zero on teardown after a good shot.
+  run = subprocess.run([*command, f"--screenshot={shot}", "--window-size=1200,2000", report["html"].as_uri()],
+                       capture_output=True, text=True, timeout=BROWSER_TIMEOUT)
+  assert shot.exists(), run.stderr[-2000:]
   grey = np.asarray(Image.open(shot).convert("L"), dtype=float)
   assert grey.var() > MIN_PIXEL_VARIANCE

@@ -26,10 +26,11 @@ def test_backend_resolution():
     resolve_backend("bullet", (Test.PICKUP,))
 
 
-def test_cuda_device_without_gpu_is_a_clear_error(capsys):
+def test_cuda_device_without_gpu_is_a_clear_error(capsys, tmp_path):
   if warp_backend.cuda_available():
     pytest.skip("this machine has a CUDA device")
-  code = main(["eval", "prism", "--backend", "warp", "--device", "cuda", "--tests", "pickup", "--grasps", "1", "--quiet"])
+  code = main(["eval", "prism", "--backend", "warp", "--device", "cuda", "--tests", "pickup", "--grasps", "1", "--quiet",
+               "--out", str(tmp_path / "results")])
   err = capsys.readouterr().err.strip().splitlines()
   assert code == 2 and len(err) == 1
 

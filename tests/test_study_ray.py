@@ -20,7 +20,8 @@ def ray_cluster():
   env = {"PYTHONPATH": os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])}
   if "MJDEFGRASP_CACHE" in os.environ:
     env["MJDEFGRASP_CACHE"] = os.environ["MJDEFGRASP_CACHE"]
-  ray.init(num_cpus=RAY_CPUS, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False)
+  # address="local": a cluster of its own even where RAY_ADDRESS or a running `ray start` exists
+  ray.init(address="local", num_cpus=RAY_CPUS, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False)
   yield
   ray.shutdown()
 

@@ -788,7 +788,7 @@ def _run_ray(config, layout, pending, grasps, address, publish_output) -> None:
   except ImportError:
     raise InputError("--ray needs Ray: pip install 'mjdefgrasp[ray]'") from None
   if not ray.is_initialized():
-    ray.init(address=None if address == "local" else address)
+    ray.init(address=address)  # "local" starts a cluster of its own even where RAY_ADDRESS is set
   cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
   node_cpus = max([int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")] or [1])
   if config.backend is Backend.WARP:

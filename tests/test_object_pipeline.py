@@ -54,6 +54,24 @@ def test_shipped_primitive_meshes_are_deterministic():
   np.testing.assert_array_equal(a.tet.tets, b.tet.tets)
 
 
+def test_every_primitive_uses_its_shipped_mesh_under_another_mesher_version(tmp_path, monkeypatch):
+  import importlib.metadata
+
+  from mjdefgrasp import _paths
+  from mjdefgrasp.mesh import io
+
+  real_version = importlib.metadata.version
+  monkeypatch.setattr(importlib.metadata, "version", lambda name: "9.9.9" if name == "pytetwild" else real_version(name))
+  folder = _paths.models_dir() / "primitives"
+  for name in primitives.PRIMITIVES:
+    loaded = load_object(name, cache_dir=tmp_path)
+    shipped = io.load_tetmesh(folder / f"{name}.msh")
+    assert loaded.cached, name
+    np.testing.assert_array_equal(loaded.tet.nodes, shipped.nodes, err_msg=name)
+    np.testing.assert_array_equal(loaded.tet.tets, shipped.tets, err_msg=name)
+  assert not any(tmp_path.iterdir()), "no primitive was meshed again"
+
+
 def test_user_mesh_cache_gives_identical_instant_rebuild(tmp_path):
   capsule = trimesh.creation.capsule(height=0.05, radius=0.02, count=[16, 16])
   path = tmp_path / "capsule.obj"

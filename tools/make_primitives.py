@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+from importlib.metadata import version
 
 from mjdefgrasp.mesh import check, io, primitives
 from mjdefgrasp.tetra import mesher
@@ -29,7 +30,8 @@ def main() -> None:
     index[name] = {
       "file": file_name,
       "size": primitive.size,
-      "cache_key": mesher.cache_key(surface, config),
+      "input_key": mesher.input_key(surface, config),
+      "mesher": f"pytetwild-{version('pytetwild')}",  # provenance only: the mesh is used under any version
       "nodes": result.mesh.num_nodes,
       "elements": result.mesh.num_elements,
       "volume_m3": result.mesh.volume,

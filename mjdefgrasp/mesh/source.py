@@ -162,6 +162,6 @@ def _shipped_primitive(name: str, surface: trimesh.Trimesh, tetra: mesher.TetraC
   if not index_file.exists():
     return None
   entry = json.loads(index_file.read_text()).get(name)
-  if entry is None or entry["cache_key"] != mesher.cache_key(surface, tetra):
+  if entry is None or entry["input_key"] != mesher.input_key(surface, tetra):
     return None
   return io.load_tetmesh(folder / entry["file"])

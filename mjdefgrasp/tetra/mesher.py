@@ -82,9 +82,24 @@ def default_cache_dir() -> pathlib.Path:
 
 
 def cache_key(surface: trimesh.Trimesh, config: TetraConfig) -> str:
+  """What a cached mesh was made from: the surface, the settings and the mesher's version."""
   # The mesher's version from its metadata: importing pytetwild would load VTK through pyvista.
   from importlib.metadata import version
 
+  return _digest(surface, config, mesher=f"pytetwild-{version('pytetwild')}")
+
+
+def input_key(surface: trimesh.Trimesh, config: TetraConfig) -> str:
+  """The surface and settings a mesh was made from, whatever mesher version made it.
+
+  Identifies the shipped primitive meshes: those are assets, used as shipped under any release
+  of the mesher (re-meshing would give every machine different nodes, fTetWild being
+  non-deterministic), while the cache stays keyed per version.
+  """
+  return _digest(surface, config)
+
+
+def _digest(surface: trimesh.Trimesh, config: TetraConfig, **extra: str) -> str:
   digest = hashlib.sha256()
   # Rounded to 1 nm so a last-bit difference between platforms does not change the key.
   digest.update(np.round(np.asarray(surface.vertices, dtype=np.float64), 9).tobytes())
@@ -92,8 +107,8 @@ def cache_key(surface: trimesh.Trimesh, config: TetraConfig) -> str:
   settings = {
     "edge_length": round(config.edge_length(surface), 12),
     "envelope": config.envelope,
-    "mesher": f"pytetwild-{version('pytetwild')}",
     "format": _CACHE_FORMAT,
+    **extra,
   }
   digest.update(json.dumps(settings, sort_keys=True).encode())
   return digest.hexdigest()

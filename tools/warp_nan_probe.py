@@ -6,7 +6,8 @@ tool finds the step and the stage. It builds the scene as `mjdefgrasp.evaluate` 
 batch, one world, and after every step checks the state on the host. At the first non-finite
 step it prints the largest speed of the step before, which Data arrays hold NaN/inf, whether the constraint rows' inputs (Jacobian,
 D, aref) were finite when the solver produced non-finite forces, and the contacts of those rows
-(geoms or flex element/vertex, distance, normal), then stops.
+(geoms or flex element/vertex, distance, normal, point, and each element's size the step
+before), then stops.
 
   PYTHONPATH=. python tools/warp_nan_probe.py --grasps .parity/prism50/grasps.npy --index 3 \
       [--object prism] [--young 2e5] [--tolerance 1e-4] [--iterations 100] [--device cpu]
@@ -48,7 +49,8 @@ def _jacobian_rows(d, nefc: int) -> np.ndarray:
   return j[0, :end]
 
 
-def _report(d, model, step: int) -> None:
+def _report(d, model, step: int, vertices: np.ndarray) -> None:
+  """vertices: the flex vertex positions of the last finite step [m], shape (nflexvert, 3)."""
   bad = [name for name in STATE if not np.all(np.isfinite(getattr(d, name).numpy()))]
   nefc = int(d.nefc.numpy()[0])
   force = d.efc.force.numpy()[0, :nefc]
@@ -66,14 +68,29 @@ def _report(d, model, step: int) -> None:
   address = d.contact.efc_address.numpy()[:ncon]
   hit = [c for c in range(ncon) if np.any(np.isin(address[c][address[c] >= 0], rows))]
   geom, flex, elem, vert = (getattr(d.contact, k).numpy()[:ncon] for k in ("geom", "flex", "elem", "vert"))
-  dist, frame = d.contact.dist.numpy()[:ncon], d.contact.frame.numpy()[:ncon]
+  dist, frame, pos = d.contact.dist.numpy()[:ncon], d.contact.frame.numpy()[:ncon], d.contact.pos.numpy()[:ncon]
   print(f"  {len(hit)} of {ncon} contacts feed those rows:")
   names = {g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in np.unique(geom[hit]) if g >= 0} if hit else {}
   print(f"    geoms among them: {names}; kinds: {sorted({('elem' if e.max() >= 0 else 'vert') for e in elem[hit]})}")
+  print(f"    positions finite: {bool(np.all(np.isfinite(pos[hit])))}, frames finite: {bool(np.all(np.isfinite(frame[hit])))},"
+        f" distances finite: {bool(np.all(np.isfinite(dist[hit])))}")
+  dim = model.flex_dim.tolist()
   for c in hit[:6]:
     normal = frame[c][0]
     print(f"    contact {c}: geom {geom[c].tolist()} flex {flex[c].tolist()} elem {elem[c].tolist()} vert {vert[c].tolist()}"
-          f" dist {dist[c]:.3g} m |normal| {np.linalg.norm(normal):.4f}")
+          f" dist {dist[c]:.3g} m |normal| {np.linalg.norm(normal):.4f} pos {np.array2string(pos[c], precision=5)}")
+    for side in range(2):
+      f, e = int(flex[c][side]), int(elem[c][side])
+      if f < 0 or e < 0:
+        continue
+      k = dim[f] + 1
+      start = model.flex_elemdataadr[f] + e * k
+      ids = model.flex_vertadr[f] + model.flex_elem[start : start + k]
+      x = vertices[ids]
+      edges = np.linalg.norm(x[:, None] - x[None], axis=-1)[np.triu_indices(k, 1)]
+      volume = abs(np.linalg.det((x[1:] - x[0]).T)) / 6 if k == 4 else float("nan")
+      print(f"      flex {f} element {e} vertices {ids.tolist()}: edges {edges.min():.3g}-{edges.max():.3g} m,"
+            f" volume {volume:.3g} m^3, contact point's distance to the element's centroid {np.linalg.norm(pos[c] - x.mean(0)):.3g} m")
 
 
 def main() -> None:
@@ -94,15 +111,17 @@ def main() -> None:
   prepared = warp_backend.prepare(scene, protocol)
   step = warp_backend._Batch._step
   count, speed = [0], [0.0]  # steps taken; the largest |qvel| [m/s or rad/s] of the last finite step
+  vertices = [None]  # flex vertex positions of the last finite step [m]
 
   def checked_step(batch, check: bool) -> None:
     step(batch, check)
     count[0] += 1
     if not all(np.all(np.isfinite(getattr(batch.d, name).numpy())) for name in STATE):
       print(f"step {count[0] - 1}: every state array finite, largest |qvel| {speed[0]:.3g}")
-      _report(batch.d, prepared.model, count[0])
+      _report(batch.d, prepared.model, count[0], vertices[0])
       raise _Stop
     speed[0] = float(np.abs(batch.d.qvel.numpy()).max())
+    vertices[0] = batch.d.flexvert_xpos.numpy()[0]
 
   warp_backend._Batch._step = checked_step  # host checks per step: this tool only, never the backend
   try:

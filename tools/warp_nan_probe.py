@@ -75,6 +75,10 @@ def _report(d, model, step: int, vertices: np.ndarray) -> None:
   print(f"    positions finite: {bool(np.all(np.isfinite(pos[hit])))}, frames finite: {bool(np.all(np.isfinite(frame[hit])))},"
         f" distances finite: {bool(np.all(np.isfinite(dist[hit])))}")
   dim = model.flex_dim.tolist()
+  # contacts with a non-finite point first: a finite frame and distance with a NaN point is the
+  # narrowphase's doing, not the solver's
+  hit.sort(key=lambda c: bool(np.all(np.isfinite(pos[c]))))
+  print(f"    {sum(not np.all(np.isfinite(pos[c])) for c in hit)} of them with a non-finite point")
   for c in hit[:6]:
     normal = frame[c][0]
     print(f"    contact {c}: geom {geom[c].tolist()} flex {flex[c].tolist()} elem {elem[c].tolist()} vert {vert[c].tolist()}"
@@ -91,6 +95,11 @@ def _report(d, model, step: int, vertices: np.ndarray) -> None:
       volume = abs(np.linalg.det((x[1:] - x[0]).T)) / 6 if k == 4 else float("nan")
       print(f"      flex {f} element {e} vertices {ids.tolist()}: edges {edges.min():.3g}-{edges.max():.3g} m,"
             f" volume {volume:.3g} m^3, contact point's distance to the element's centroid {np.linalg.norm(pos[c] - x.mean(0)):.3g} m")
+      if not np.all(np.isfinite(pos[c])):  # enough to rebuild the pair outside this scene
+        g = int(geom[c][1 - side])
+        print(f"      element vertices [m] {np.array2string(x, precision=9, separator=', ')}")
+        print(f"      geom {g}: type {mujoco.mjtGeom(int(model.geom_type[g])).name} size {model.geom_size[g].tolist()}"
+              f" pos {d.geom_xpos.numpy()[0, g].tolist()} xmat {d.geom_xmat.numpy()[0, g].reshape(-1).tolist()}")
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ import pytest
 from mjdefgrasp.dataset import store
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
-WAIT = 60.0  # [s] for the child to reach its write
+WAIT = 300.0  # [s] for the child to import the package and reach its write: a guard against a hang
 POLL = 0.05  # [s]
 
 

@@ -3,7 +3,7 @@
 `tools/warp_nan_probe.py` traced prism grasp 3's non-finite state on Warp's CPU device to one
 contact between the platform (a box) and one tetrahedron of the object: finite distance, zero
 normal, NaN point. This tool rebuilds only that pair (the element's four vertices as the probe
-printed them at the last finite step, the platform's size and pose, the flex radius and CCD
+printed them for the failing step's collision, the platform's size and pose, the flex radius and CCD
 settings of the scene) in a two-geom model, and prints the contacts MuJoCo C and MuJoCo Warp
 find for it and for small moves of the element. A Warp contact whose distance or normal
 disagrees with C's (the reference: float64, its own convex collider), or whose point is not on
@@ -19,7 +19,7 @@ import argparse
 import mujoco
 import numpy as np
 
-# Recorded by warp_nan_probe.py (grasp 3 of .parity/prism50, cap 100, tolerance 1e-4), step 454:
+# Recorded by warp_nan_probe.py (grasp 3 of .parity/prism50, cap 100, tolerance 1e-4), step 455 as its collision saw it:
 # flex element 1456's vertices [m] and the platform geom; radius and CCD settings are the scene's.
 ELEMENT = np.array([
   [-0.003766743, 0.014995785, 0.008748498],
@@ -54,19 +54,16 @@ def _model(vertices: np.ndarray) -> mujoco.MjModel:
   return mujoco.MjModel.from_xml_string(xml)
 
 
-def _c_contacts(m: mujoco.MjModel) -> list[tuple[float, np.ndarray, np.ndarray]]:
-  d = mujoco.MjData(m)
-  mujoco.mj_forward(m, d)
+def _c_contacts(d: mujoco.MjData) -> list[tuple[float, np.ndarray, np.ndarray]]:
   return [(float(c.dist), c.pos.copy(), c.frame[:3].copy()) for c in d.contact[: d.ncon]]
 
 
-def _warp_contacts(m: mujoco.MjModel, device: str) -> list[tuple[float, np.ndarray, np.ndarray]]:
+def _warp_contacts(m: mujoco.MjModel, d: mujoco.MjData, device: str) -> list[tuple[float, np.ndarray, np.ndarray]]:
+  """Warp's contacts for the same state as C's forward pass d."""
   import mujoco_warp as mjw
   import warp as wp
 
   with wp.ScopedDevice(device):
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
     mw = mjw.put_model(m)
     dw = mjw.put_data(m, d, nworld=1, nconmax=64, njmax=256)
     mjw.forward(mw, dw)
@@ -127,7 +124,9 @@ def main() -> None:
   disagreements = 0
   for label, vertices in cases.items():
     m = _model(vertices)
-    c, w = _c_contacts(m), _warp_contacts(m, args.device)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    c, w = _c_contacts(d), _warp_contacts(m, d, args.device)
     reasons = _disagreements(c, w, vertices)
     disagreements += bool(reasons)
     print(f"{label}: {'DISAGREE (' + ', '.join(reasons) + ')' if reasons else 'agree'}\n  MuJoCo C:           {_text(c)}\n  MuJoCo Warp ({args.device}): {_text(w)}")

@@ -6,8 +6,8 @@ tool finds the step and the stage. It builds the scene as `mjdefgrasp.evaluate` 
 batch, one world, and after every step checks the state on the host. At the first non-finite
 step it prints the largest speed of the step before, which Data arrays hold NaN/inf, whether the constraint rows' inputs (Jacobian,
 D, aref) were finite when the solver produced non-finite forces, and the contacts of those rows
-(geoms or flex element/vertex, distance, normal, point, and each element's size the step
-before), then stops.
+(geoms or flex element/vertex, distance, normal, point, and each element's size and vertices
+as the step's collision saw them), then stops.
 
   PYTHONPATH=. python tools/warp_nan_probe.py --grasps .parity/prism50/grasps.npy --index 3 \
       [--object prism] [--young 2e5] [--tolerance 1e-4] [--iterations 100] [--device cpu]
@@ -32,6 +32,7 @@ from mjdefgrasp.mesh.source import load_object  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
 from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
+from mjdefgrasp.tetra.tetmesh import signed_volumes  # noqa: E402
 
 STATE = ("qpos", "qvel", "qacc", "qfrc_passive", "qfrc_actuator", "qfrc_smooth", "qfrc_constraint", "ctrl", "flexvert_xpos")
 
@@ -49,9 +50,8 @@ def _jacobian_rows(d, nefc: int) -> np.ndarray:
   return j[0, :end]
 
 
-def _report(d, model, step: int, vertices: np.ndarray) -> None:
-  """vertices: the flex vertex positions of the last finite step [m], shape (nflexvert, 3)."""
-  bad = [name for name in STATE if not np.all(np.isfinite(getattr(d, name).numpy()))]
+def _report(d, model, step: int, bad: list[str]) -> None:
+  """bad: the STATE arrays that turned non-finite."""
   nefc = int(d.nefc.numpy()[0])
   force = d.efc.force.numpy()[0, :nefc]
   rows = np.flatnonzero(~np.isfinite(force))
@@ -75,10 +75,14 @@ def _report(d, model, step: int, vertices: np.ndarray) -> None:
   print(f"    positions finite: {bool(np.all(np.isfinite(pos[hit])))}, frames finite: {bool(np.all(np.isfinite(frame[hit])))},"
         f" distances finite: {bool(np.all(np.isfinite(dist[hit])))}")
   dim = model.flex_dim.tolist()
+  # The step integrates after its collision, so its vertex positions are still the ones the
+  # collision saw (finite, or the state check would have named flexvert_xpos).
+  vertices = d.flexvert_xpos.numpy()[0]
+  bad_point = ~np.all(np.isfinite(pos), axis=1)
   # contacts with a non-finite point first: a finite frame and distance with a NaN point is the
   # narrowphase's doing, not the solver's
-  hit.sort(key=lambda c: bool(np.all(np.isfinite(pos[c]))))
-  print(f"    {sum(not np.all(np.isfinite(pos[c])) for c in hit)} of them with a non-finite point")
+  hit.sort(key=lambda c: not bad_point[c])
+  print(f"    {int(np.count_nonzero(bad_point[hit]))} of them with a non-finite point")
   for c in hit[:6]:
     normal = frame[c][0]
     print(f"    contact {c}: geom {geom[c].tolist()} flex {flex[c].tolist()} elem {elem[c].tolist()} vert {vert[c].tolist()}"
@@ -92,10 +96,10 @@ def _report(d, model, step: int, vertices: np.ndarray) -> None:
       ids = model.flex_vertadr[f] + model.flex_elem[start : start + k]
       x = vertices[ids]
       edges = np.linalg.norm(x[:, None] - x[None], axis=-1)[np.triu_indices(k, 1)]
-      volume = abs(np.linalg.det((x[1:] - x[0]).T)) / 6 if k == 4 else float("nan")
+      volume = abs(float(signed_volumes(x, np.arange(4)[None])[0])) if k == 4 else float("nan")
       print(f"      flex {f} element {e} vertices {ids.tolist()}: edges {edges.min():.3g}-{edges.max():.3g} m,"
             f" volume {volume:.3g} m^3, contact point's distance to the element's centroid {np.linalg.norm(pos[c] - x.mean(0)):.3g} m")
-      if not np.all(np.isfinite(pos[c])):  # enough to rebuild the pair outside this scene
+      if bad_point[c]:  # enough to rebuild the pair outside this scene
         g = int(geom[c][1 - side])
         print(f"      element vertices [m] {np.array2string(x, precision=9, separator=', ')}")
         print(f"      geom {g}: type {mujoco.mjtGeom(int(model.geom_type[g])).name} size {model.geom_size[g].tolist()}"
@@ -120,17 +124,17 @@ def main() -> None:
   prepared = warp_backend.prepare(scene, protocol)
   step = warp_backend._Batch._step
   count, speed = [0], [0.0]  # steps taken; the largest |qvel| [m/s or rad/s] of the last finite step
-  vertices = [None]  # flex vertex positions of the last finite step [m]
 
   def checked_step(batch, check: bool) -> None:
     step(batch, check)
     count[0] += 1
-    if not all(np.all(np.isfinite(getattr(batch.d, name).numpy())) for name in STATE):
+    state = {name: getattr(batch.d, name).numpy() for name in STATE}
+    bad = [name for name, values in state.items() if not np.all(np.isfinite(values))]
+    if bad:
       print(f"step {count[0] - 1}: every state array finite, largest |qvel| {speed[0]:.3g}")
-      _report(batch.d, prepared.model, count[0], vertices[0])
+      _report(batch.d, prepared.model, count[0], bad)
       raise _Stop
-    speed[0] = float(np.abs(batch.d.qvel.numpy()).max())
-    vertices[0] = batch.d.flexvert_xpos.numpy()[0]
+    speed[0] = float(np.abs(state["qvel"]).max())
 
   warp_backend._Batch._step = checked_step  # host checks per step: this tool only, never the backend
   try:

@@ -3,6 +3,7 @@ with a short protocol (a centred top-down grasp, so each unit simulates a real s
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import h5py
@@ -15,6 +16,11 @@ from mjdefgrasp.dataset import study
 # Child processes must import the package this test process imported (the installed one in CI),
 # not a source checkout that would shadow it from the working directory or PYTHONPATH.
 PACKAGE_ROOT = pathlib.Path(mjdefgrasp.__file__).resolve().parents[1]
+
+
+def child_pythonpath() -> str:
+  """PYTHONPATH for a child process: this package first, then whatever was set."""
+  return os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
 
 # Top-down across the object's y side, pads a few mm above its middle (as in test_pickup.py).
 CENTRED = np.r_[0.0, 0.0, 0.106, 0.0, 0.70710678, 0.70710678, 0.0]

@@ -15,7 +15,8 @@ import pytest
 
 from mjdefgrasp.dataset import store
 
-PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
+from _study_small import child_pythonpath
+
 WAIT = 300.0  # [s] for the child to import the package and reach its write: a guard against a hang
 POLL = 0.05  # [s]
 
@@ -34,7 +35,7 @@ def _writer_stuck_in_write(target: pathlib.Path) -> subprocess.Popen:
     atomic_write(pathlib.Path({str(target)!r}), write)
     """
   )
-  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")]))
+  env = dict(os.environ, PYTHONPATH=child_pythonpath())
   process = subprocess.Popen([sys.executable, "-c", code], env=env)
   deadline = time.monotonic() + WAIT
   while not (target.parent / f".{target.name}.{process.pid}.tmp").exists():

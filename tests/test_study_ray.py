@@ -9,7 +9,7 @@ import pytest
 
 from mjdefgrasp.dataset import study
 
-from _study_small import PACKAGE_ROOT, UNITS, assert_same_dataset, dataset, write_study
+from _study_small import UNITS, assert_same_dataset, child_pythonpath, dataset, write_study
 
 ray = pytest.importorskip("ray", reason="Ray is the optional extra mjdefgrasp[ray]; not installed")
 RAY_CPUS = 2
@@ -17,7 +17,7 @@ RAY_CPUS = 2
 
 @pytest.fixture
 def ray_cluster():
-  env = {"PYTHONPATH": os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])}
+  env = {"PYTHONPATH": child_pythonpath()}
   if "MJDEFGRASP_CACHE" in os.environ:
     env["MJDEFGRASP_CACHE"] = os.environ["MJDEFGRASP_CACHE"]
   # address="local": a cluster of its own even where RAY_ADDRESS or a running `ray start` exists

@@ -14,7 +14,7 @@ import pytest
 
 from mjdefgrasp.dataset import study
 
-from _study_small import PACKAGE_ROOT, UNITS, assert_same_dataset, dataset, write_study
+from _study_small import UNITS, assert_same_dataset, child_pythonpath, dataset, write_study
 
 KILL_TIMEOUT = 300.0  # [s] the first unit must be published by then
 POLL = 0.1  # [s]
@@ -23,7 +23,7 @@ POLL = 0.1  # [s]
 def _start(config: pathlib.Path, log: pathlib.Path) -> subprocess.Popen:
   """The study in a session of its own (so one killpg takes its workers too), writing to log:
   a pipe nobody reads while the test polls could fill and stall the study."""
-  env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")]))
+  env = dict(os.environ, PYTHONPATH=child_pythonpath())
   with open(log, "wb") as out:
     return subprocess.Popen(
       [sys.executable, "-m", "mjdefgrasp.cli.study_commands", "study", str(config), "--quiet", "--jobs", "2"],

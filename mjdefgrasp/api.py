@@ -41,6 +41,9 @@ class Test(enum.Enum):
 
 
 ALL_TESTS = tuple(Test)
+# The Warp backend's constraint solvers (backends.warp.SolverMethod), named here so that
+# validating an option does not import Warp.
+WARP_SOLVERS = ("cg", "newton")
 _DYNAMIC = {Test.REORIENT: DynamicTest.REORIENT, Test.LINEAR: DynamicTest.LINEAR, Test.ANGULAR: DynamicTest.ANGULAR}
 
 
@@ -225,6 +228,7 @@ def evaluate(
   device: str = "cuda",
   warp_tolerance: float | None = None,
   warp_iterations: int | None = None,
+  warp_solver: str | None = None,
   progress: bool = True,
 ) -> pd.DataFrame:
   """Evaluates grasps on an object for each Young's modulus and returns the results table.
@@ -250,6 +254,8 @@ def evaluate(
     warp_iterations: iteration cap [-] of the Warp model's solvers (None: the scene's, as on MuJoCo
       C). A batch iterates until its slowest world stops, so one world at the cap sets every
       world's step cost; the steps that reach it are counted per world (solver_warnings).
+    warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, CG, as
+      on MuJoCo C). Both minimize the same convex problem; Newton takes far fewer iterations.
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
@@ -259,6 +265,8 @@ def evaluate(
     raise InputError(f"--warp-tolerance must be > 0, got {warp_tolerance}")
   if warp_iterations is not None and warp_iterations < 1:
     raise InputError(f"--warp-iterations must be >= 1, got {warp_iterations}")
+  if warp_solver is not None and warp_solver not in WARP_SOLVERS:
+    raise InputError(f"--warp-solver must be one of {list(WARP_SOLVERS)}, got {warp_solver!r}")
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
@@ -280,6 +288,8 @@ def evaluate(
     config["warp_tolerance"] = warp_tolerance
   if backend == "warp" and warp_iterations is not None:
     config["warp_iterations"] = warp_iterations
+  if backend == "warp" and warp_solver is not None:
+    config["warp_solver"] = warp_solver
   config_hash = hashlib.sha256(json.dumps(config, sort_keys=True, default=_plain).encode()).hexdigest()
   store = ResultStore(out_dir, config_hash=config_hash)
   jobs = max(1, jobs or os.cpu_count() or 1)
@@ -299,7 +309,7 @@ def evaluate(
   if backend == "warp":
     _evaluate_on_warp(
       tasks, scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device, store, progress, total,
-      n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations,
+      n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations, solver=warp_solver,
     )
     tasks = []
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
@@ -373,7 +383,7 @@ _PICKUP_ARRAYS = ("positions_under_gravity", "stresses_under_gravity", "se_under
 
 def _evaluate_on_warp(
   tasks, scenes, grasp_set, by_unit, obj_name, protocol, dynamic, tests, device, store, progress, total, n_nodes,
-  n_elements, *, tolerance: float | None, iterations: int | None,
+  n_elements, *, tolerance: float | None, iterations: int | None, solver: str | None,
 ) -> None:
   """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp, then each
   dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.run_battery_batch)."""
@@ -387,7 +397,7 @@ def _evaluate_on_warp(
       prepared = warp_backend.prepare(scenes[unit], protocol)
       results, runs, _ = warp_dynamic.run_battery_batch(
         prepared, grasp_set.poses[ids], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-        device=device, tolerance=tolerance, iterations=iterations, progress=progress,
+        device=device, tolerance=tolerance, iterations=iterations, solver=solver, progress=progress,
       )
       for k, (grasp_id, result) in enumerate(zip(ids, results)):
         if Test.PICKUP not in tests:

@@ -1,7 +1,8 @@
 """Warp backend (Warp's CPU device) against MuJoCo C: same grasps, same outcomes, one batch.
 
 A 36-node box and a shortened protocol keep this cheap; the solver iteration cap is lowered on
-the Warp model only (on the CPU MuJoCo Warp runs every M+K iteration, converged or not).
+the Warp model only (on the CPU MuJoCo Warp runs every M+K iteration, converged or not). The
+Warp batch runs with the scene's solver (CG) and with Newton.
 """
 
 from __future__ import annotations
@@ -63,10 +64,12 @@ def prepared(scene):
   return warp_backend.prepare(scene, PROTOCOL)
 
 
-@pytest.fixture(scope="module")
-def warp_outcome(prepared):
+# Both constraint solvers minimize the same convex problem each step, so each must meet the same
+# parity with MuJoCo C (which runs the scene's CG).
+@pytest.fixture(scope="module", params=[None, warp_backend.SolverMethod.NEWTON], ids=["scene_solver", "newton"])
+def warp_outcome(prepared, request):
   return warp_backend.simulate_pickup_batch(
-    prepared, POSES, PROTOCOL, device="cpu", chunk_steps=50, iterations=CPU_ITERATIONS
+    prepared, POSES, PROTOCOL, device="cpu", chunk_steps=50, iterations=CPU_ITERATIONS, solver=request.param
   )
 
 
@@ -74,8 +77,9 @@ def _relative(a: float, b: float) -> float:
   return abs(a - b) / max(abs(a), abs(b), 1e-12)
 
 
-def test_whole_battery_is_one_batch(warp_outcome):
+def test_whole_battery_is_one_batch(warp_outcome, request):
   report = warp_outcome.report
+  assert report.solver is (request.node.callspec.params["warp_outcome"] or warp_backend.SolverMethod.CG)
   assert report.nworld == len(POSES) and len(warp_outcome.results) == len(POSES)
   assert report.reruns == ()  # the derived buffer sizes suffice
   assert report.saturated_steps.shape == (len(POSES),)

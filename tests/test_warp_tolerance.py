@@ -1,5 +1,5 @@
-"""`evaluate(warp_tolerance=..., warp_iterations=...)` reach every Warp batch and keep their runs apart
-from the scene's."""
+"""`evaluate(warp_tolerance=..., warp_iterations=..., warp_solver=...)` reach every Warp batch and keep
+their runs apart from the scene's."""
 
 import pytest
 
@@ -13,9 +13,12 @@ class _Stop(Exception):
   pass
 
 
-@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100)])
+SETTINGS = ("tolerance", "iterations", "solver")
+
+
+@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100), ("solver", "newton")])
 def test_warp_solver_setting_reaches_the_battery_batch(monkeypatch, tmp_path, setting, value):
-  other = {"tolerance": "iterations", "iterations": "tolerance"}[setting]
+  others = [name for name in SETTINGS if name != setting]
   seen = {}
 
   def battery(prepared, poses, protocol, **options):
@@ -29,7 +32,19 @@ def test_warp_solver_setting_reaches_the_battery_batch(monkeypatch, tmp_path, se
     with pytest.raises(_Stop):
       evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", **{f"warp_{setting}": given}, out=out,
                progress=False)
-    assert seen[setting] == given and seen[other] is None and seen["nworld"] == 2
+    assert seen[setting] == given and all(seen[name] is None for name in others) and seen["nworld"] == 2
     hashes.append((out / "config.hash").read_text())
   # a resumed run never mixes grasps simulated at another solver tolerance or iteration cap
   assert hashes[0] != hashes[1]
+
+
+def test_unknown_warp_solver_is_an_input_error(tmp_path):
+  from mjdefgrasp.backends import warp as warp_backend
+  from mjdefgrasp.errors import InputError
+
+  with pytest.raises(InputError, match="--warp-solver must be one of"):
+    evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", warp_solver="pgs", out=tmp_path, progress=False)
+  # the option's names without importing Warp are the backend's
+  from mjdefgrasp.api import WARP_SOLVERS
+
+  assert WARP_SOLVERS == tuple(method.value for method in warp_backend.SolverMethod)

@@ -97,8 +97,13 @@ def iterations_arg(text: str) -> int | None:
   return None if text == "scene" else int(text)
 
 
-def setting_label(tolerance: float | None, iterations: int | None) -> str:
-  return tolerance_label(tolerance) + ("" if iterations is None else f", cap {iterations}")
+def solver_arg(text: str) -> str | None:
+  """A --solver value: 'scene' (None: the scene's, CG) or a solver name."""
+  return None if text == "scene" else warp_backend.SolverMethod(text).value
+
+
+def setting_label(tolerance: float | None, iterations: int | None, solver: str | None = None) -> str:
+  return tolerance_label(tolerance) + ("" if iterations is None else f", cap {iterations}") + ("" if solver is None else f", {solver}")
 
 
 # -- MuJoCo C ---------------------------------------------------------------------------------
@@ -146,6 +151,7 @@ def bench_c(gm, *, seconds: float, warmup: int, processes: int) -> tuple[float, 
 # -- Warp -------------------------------------------------------------------------------------
 def bench_warp_steps(
   wgm, nworld: int, *, steps: int, warmup: int, device: str, tolerance: float | None = None, iterations: int | None = None,
+  solver: str | None = None,
 ) -> dict:
   with wp.ScopedDevice(device):
     poses = grasp_poses(nworld, np.random.default_rng(nworld))
@@ -153,7 +159,7 @@ def bench_warp_steps(
     for _ in range(warp_backend.MAX_RERUNS + 1):
       wp.synchronize()
       base = wp.get_mempool_used_mem_current(device) if device == "cuda" else 0
-      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance, iterations=iterations)
+      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance, iterations=iterations, solver=solver)
       qpos = batch.d.qpos.numpy()
       qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
       batch.d.qpos.assign(qpos)
@@ -186,7 +192,7 @@ def bench_warp_steps(
       solver = batch.solver.summary()
       at_cap = solver["saturated_steps"]  # per world, steps whose solve stopped at the iteration cap
       return dict(
-        nworld=nworld, tolerance=tolerance, iterations=iterations, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
+        nworld=nworld, tolerance=tolerance, iterations=iterations, solver=solver, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
         buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
         mean_solver_iterations=solver["mean_solver_iterations"],
         batch_solver_iterations_per_step=solver["batch_solver_iterations"] / stepped,
@@ -214,6 +220,9 @@ def main() -> None:
                            " 'scene' = the scene's (default). A batch iterates until its slowest world stops")
   parser.add_argument("--tolerance", type=tolerance_arg, nargs="+", default=[None],
                       help="Warp solver tolerance(s) of the step and battery runs; 'scene' = the scene's (default)")
+  parser.add_argument("--solver", type=solver_arg, nargs="+", default=[None],
+                      help="Warp constraint solver(s) (cg, newton) of the step and battery runs, each with each tolerance"
+                           " and cap; 'scene' = the scene's (default, CG)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.device == "cuda" and not warp_backend.cuda_available():
@@ -257,17 +266,17 @@ def main() -> None:
         print(f"  {nworld} worlds: did not fit ({error})")
 
     entry["warp"] = []
-    settings = [(t, i) for t in args.tolerance for i in args.iterations]
-    for nworld, (tolerance, iterations) in [(n, s) for n in sorted(args.nworld) for s in settings]:
+    settings = [(t, i, m) for t in args.tolerance for i in args.iterations for m in args.solver]
+    for nworld, (tolerance, iterations, solver) in [(n, s) for n in sorted(args.nworld) for s in settings]:
       if fit_nworld is not None and nworld > fit_nworld:
         fit_check(fit_nworld)
         fit_nworld = None
-      tol = setting_label(tolerance, iterations)
+      tol = setting_label(tolerance, iterations, solver)
       try:
         row = bench_warp_steps(wgm, nworld, steps=args.steps, warmup=args.warmup, device=args.device, tolerance=tolerance,
-                               iterations=iterations)
+                               iterations=iterations, solver=solver)
       except RuntimeError as error:  # CUDA out of memory and the like: recorded, not hidden
-        row = dict(nworld=nworld, tolerance=tolerance, iterations=iterations, error=str(error).splitlines()[0])
+        row = dict(nworld=nworld, tolerance=tolerance, iterations=iterations, solver=solver, error=str(error).splitlines()[0])
         print(f"  nworld {nworld:5d} tolerance {tol}: {row['error']}")
         entry["warp"].append(row)
         continue
@@ -283,8 +292,8 @@ def main() -> None:
       )
     if fit_nworld is not None:
       fit_check(fit_nworld)
-    for tolerance, iterations in settings if args.grasps and name in args.battery_objects else []:
-      tol = setting_label(tolerance, iterations)
+    for tolerance, iterations, solver in settings if args.grasps and name in args.battery_objects else []:
+      tol = setting_label(tolerance, iterations, solver)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       started = time.perf_counter()
 
@@ -296,7 +305,7 @@ def main() -> None:
               flush=True)
 
       results, runs, reports = warp_dynamic.run_battery_batch(
-        wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance,
+        wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance, solver=solver,
         on_batch=batch_ended,
       )
       battery = time.perf_counter() - started
@@ -312,7 +321,7 @@ def main() -> None:
       }
       units = STUDY["objects"] * STUDY["moduli"]
       entry.setdefault("battery", []).append(dict(
-        tolerance=tolerance, iterations=iterations, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+        tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
         peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
       ))
       print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
@@ -330,7 +339,7 @@ def main() -> None:
       # world-steps at the best step rate measured above bound what fuller batches could reach.
       world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
       rates = [r["world_steps_per_s"] for r in entry["warp"]
-               if (r.get("tolerance"), r.get("iterations")) == (tolerance, iterations) and "world_steps_per_s" in r]
+               if (r.get("tolerance"), r.get("iterations"), r.get("solver")) == (tolerance, iterations, solver) and "world_steps_per_s" in r]
       entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
       print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
       if rates:

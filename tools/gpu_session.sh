@@ -13,10 +13,14 @@
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)
 #   bash tools/gpu_session.sh caps           # world-steps/s of the 300-node box at 2,048 worlds ($CAPS_NWORLD),
 #                                            # tolerance 1e-4, solver iteration caps $CAPS_ITERATIONS
-#                                            # (default "scene 200 100 50"; scene = 1,000)
+#                                            # (default "scene 200 100 50"; scene = 1,000; CAPS_LIMIT=S, default 300)
 #   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration caps $PARITY_CAPS ("100 200")
-#   (BATTERY_ITERATIONS=100 runs the battery at that cap)
+#   (BATTERY_ITERATIONS=100 runs the battery at that cap, BATTERY_SOLVER=newton with that solver)
+#   bash tools/gpu_session.sh newton         # world-steps/s of the 300-node box, CG against Newton, tolerance 1e-4,
+#                                            # at $NEWTON_NWORLD worlds (default "64 512 2048")
+#   bash tools/gpu_session.sh paritynewton   # parity as above at tolerance 1e-4 with the Newton solver
 #   bash tools/gpu_session.sh ccd            # the box-vs-tetrahedron contact behind the CPU-device divergence, on CUDA
+#                                            # (CCD_LIMIT=S, default 300)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -36,7 +40,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|parity|paritycap|battery|ccd ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -73,7 +77,7 @@ for stage in "$@"; do
     steps300) run steps300 540 tools/bench_warp.py --objects box300 --nworld 1 64 512 2048 8192 --tolerance scene 1e-4 \
                 --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps300.json" ;;
     # A batch's solve iterates until its slowest world stops: the cost of the cap's tail
-    caps) run caps 300 tools/bench_warp.py --objects box300 --nworld ${CAPS_NWORLD:-2048} --tolerance 1e-4 --iterations ${CAPS_ITERATIONS:-scene 200 100 50} \
+    caps) run caps "${CAPS_LIMIT:-300}" tools/bench_warp.py --objects box300 --nworld ${CAPS_NWORLD:-2048} --tolerance 1e-4 --iterations ${CAPS_ITERATIONS:-scene 200 100 50} \
             --steps 20 --warmup 10 --grasps 0 --c-seconds 2 --json "$OUT/caps.json" ;;
     steps2000) run steps2000 540 tools/bench_warp.py --objects box2000 --nworld ${STEPS2000_NWORLD:-1 64 512 2048 8192} \
                  --steps 20 --warmup 10 --grasps 0 --json "$OUT/steps2000.json" ;;
@@ -85,10 +89,16 @@ for stage in "$@"; do
       run paritycap 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
         --warp-iterations ${PARITY_CAPS:-100 200} --json "$OUT/paritycap.json"
       return_tables ;;
+    newton) run newton "${NEWTON_LIMIT:-420}" tools/bench_warp.py --objects box300 --nworld ${NEWTON_NWORLD:-64 512 2048} --tolerance 1e-4 \
+              --solver cg newton --steps 20 --warmup 10 --grasps 0 --c-seconds 1 --json "$OUT/newton.json" ;;
+    paritynewton)
+      run paritynewton 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
+        --warp-solver newton --json "$OUT/paritynewton.json"
+      return_tables ;;
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
-               --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --c-seconds 1 --json "$OUT/battery.json" ;;
-    ccd) run ccd 300 tools/warp_ccd_repro.py --device cuda ;;
+               --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 --json "$OUT/battery.json" ;;
+    ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

@@ -86,6 +86,11 @@ def _tolerance(text: str) -> float | None:
   return None if text == "scene" else float(text)
 
 
+def _solver(text: str) -> str | None:
+  """A --warp-solver value: 'scene' (None: the scene's, CG) or a solver name."""
+  return None if text == "scene" else text
+
+
 def _iterations(text: str) -> int | None:
   """A --warp-iterations value: 'scene' (None: the scene's cap) or a count."""
   return None if text == "scene" else int(text)
@@ -110,6 +115,8 @@ def main() -> None:
                       help="Warp solver tolerance(s), one Warp run each; 'scene' = the scene's (default)")
   parser.add_argument("--warp-iterations", type=_iterations, nargs="+", default=[None],
                       help="Warp solver iteration cap(s), one Warp run per (tolerance, cap); 'scene' = the scene's (default)")
+  parser.add_argument("--warp-solver", type=_solver, nargs="+", default=[None],
+                      help="Warp constraint solver(s) (cg, newton), one Warp run per (tolerance, cap, solver); 'scene' = the scene's (default)")
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
@@ -155,17 +162,19 @@ def main() -> None:
   c_where = f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
   print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
   runs = []
-  for tolerance, cap in [(t, n) for t in args.warp_tolerance for n in args.warp_iterations]:
+  settings = [(t, n, m) for t in args.warp_tolerance for n in args.warp_iterations for m in args.warp_solver]
+  for tolerance, cap, solver in settings:
     started = time.perf_counter()
     tol_text = "scene" if tolerance is None else f"{tolerance:g}"
-    label = tol_text + ("" if cap is None else f"_it{cap}")
+    label = tol_text + ("" if cap is None else f"_it{cap}") + ("" if solver is None else f"_{solver}")
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
-                 warp_iterations=cap, **common)
+                 warp_iterations=cap, warp_solver=solver, **common)
     row = compare(c, w)
-    row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_wall_s=time.perf_counter() - started)
+    row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_wall_s=time.perf_counter() - started)
     runs.append(row)
     cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
-    print(f"\n  Warp solver tolerance {tol_text}, {cap_text}:"
+    solver_text = "the scene's solver (CG)" if solver is None else f"solver {solver}"
+    print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
     print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
           f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")

@@ -59,18 +59,22 @@ def _exercise_grasp_models(folder: pathlib.Path) -> None:
   scenes = [bench.box_scene(counts, folder) for counts in bench.OBJECTS.values()]
   # the parity run's prism at 2e5 Pa, built as `evaluate` builds it
   scenes.append(build_scene(load_object("prism", tetra=TetraConfig()), Material(young=2e5), config=SceneConfig()))
+  # Newton's kernels are specialised on nv (its Hessian tiles): the 300-node box and the prism,
+  # the models the session's Newton stages run; the 2,000-node box's Hessian is too slow on a CPU.
+  newton = {id(scenes[0]), id(scenes[-1])}
   for scene in scenes:
     wgm = warp_backend.prepare(scene, ProtocolConfig())
     step = warp_backend.CHECK_EVERY
-    bench.bench_warp_steps(wgm, 2, steps=step, warmup=step, device="cpu")
-    for test in warp_dynamic.DynamicTest:  # the direction batches' model copies
-      cmodel = warp_dynamic._conditions_model(wgm.model, wgm.grasp, test)
-      m = mjw.put_model(cmodel)
-      warp_passive.install_warp_passive(m, cmodel, wgm.grasp.material, flex_name=warp_dynamic.FLEX_NAME)
-      d = warp_backend.put_batch(cmodel, wgm.settled, 2, warp_backend.buffer_sizes(cmodel, settled_contacts=wgm.settled_contacts))
-      mjw.kinematics(m, d)
-      mjw.forward(m, d)
-      mjw.step(m, d)
+    for solver in (None, warp_backend.SolverMethod.NEWTON) if id(scene) in newton else (None,):
+      bench.bench_warp_steps(wgm, 2, steps=step, warmup=step, device="cpu", solver=solver)
+      for test in warp_dynamic.DynamicTest:  # the direction batches' model copies
+        cmodel = warp_dynamic._conditions_model(warp_backend.with_solver(wgm.model, solver), wgm.grasp, test)
+        m = mjw.put_model(cmodel)
+        warp_passive.install_warp_passive(m, cmodel, wgm.grasp.material, flex_name=warp_dynamic.FLEX_NAME)
+        d = warp_backend.put_batch(cmodel, wgm.settled, 2, warp_backend.buffer_sizes(cmodel, settled_contacts=wgm.settled_contacts))
+        mjw.kinematics(m, d)
+        mjw.forward(m, d)
+        mjw.step(m, d)
 
 
 def _exercise_plugin_bench() -> None:

@@ -24,6 +24,7 @@ at which the constraint solver stopped at `iterations`).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import enum
 import math
@@ -78,6 +79,41 @@ EXTRA_STEPS = 100
 class Device(str, enum.Enum):
   CUDA = "cuda"
   CPU = "cpu"
+
+
+class SolverMethod(str, enum.Enum):
+  """The Warp model's constraint solver (MuJoCo's opt.solver). Both minimize the same convex
+  problem per step, so they differ in cost, not in the solution: CG takes hundreds of cheap
+  iterations on this scene, Newton tens of factorizations of the ~1,000-DOF Hessian."""
+
+  CG = "cg"
+  NEWTON = "newton"
+
+
+_MJ_SOLVER = {SolverMethod.CG: mujoco.mjtSolver.mjSOL_CG, SolverMethod.NEWTON: mujoco.mjtSolver.mjSOL_NEWTON}
+
+
+def with_solver(model: mujoco.MjModel, solver: SolverMethod | str | None) -> mujoco.MjModel:
+  """`model`, or a copy whose constraint solver is `solver` (None: the scene's). A copy of the
+  MjModel rather than a field of MuJoCo Warp's Model: put_model and put_data size the solver's
+  buffers (Newton's Hessian and its Cholesky tiles) from it."""
+  if solver is None:
+    return model
+  try:
+    method = SolverMethod(solver)
+  except ValueError:
+    raise InputError(f"the Warp solver must be one of {[m.value for m in SolverMethod]}, got {solver!r}") from None
+  out = copy.copy(model)
+  out.opt.solver = _MJ_SOLVER[method]
+  return out
+
+
+def solver_method(model: mujoco.MjModel) -> SolverMethod:
+  """The constraint solver `model` runs on MuJoCo Warp (which has no PGS)."""
+  for method, value in _MJ_SOLVER.items():
+    if model.opt.solver == value:
+      return method
+  raise InputError(f"MuJoCo Warp runs the CG or Newton solver, the model sets {mujoco.mjtSolver(model.opt.solver).name}")
 
 
 def cuda_available() -> bool:
@@ -212,7 +248,7 @@ class BatchReport:
   batch_solver_iterations: the largest world's iterations summed over steps (the batch's solve
   loop runs that long, see SolverTally); other_overflows:
   bitmask of non-buffer overflows seen (iterations, line search); peak_memory: device memory
-  high-water mark [bytes] (CUDA mempool; 0 on the CPU).
+  high-water mark [bytes] (CUDA mempool; 0 on the CPU); solver: the constraint solver it ran.
   """
 
   nworld: int
@@ -227,6 +263,7 @@ class BatchReport:
   batch_solver_iterations: int
   other_overflows: int
   peak_memory: int
+  solver: SolverMethod
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -313,6 +350,7 @@ def simulate_pickup_batch(
   capture_graph: bool | None = None,
   iterations: int | None = None,
   tolerance: float | None = None,
+  solver: SolverMethod | str | None = None,
   fork_delay: float | None = None,
   capture_squeezed: bool = False,
   resume: Resume | None = None,
@@ -327,6 +365,7 @@ def simulate_pickup_batch(
   conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
   or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
   solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
+  solver: the Warp model's constraint solver, a SolverMethod (None: the scene's, CG).
   fork_delay: also fork each world this long [s] after the platform reached its lowest point
   (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
   capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
@@ -353,7 +392,7 @@ def simulate_pickup_batch(
     if not overflow:
       with wp.ScopedDevice(device):
         batch = _Batch(
-          wgm, poses, sizes, iterations=iterations, tolerance=tolerance, fork_delay=fork_delay,
+          wgm, poses, sizes, iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
           capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
         )
         overflow = batch.run(
@@ -599,11 +638,11 @@ class SolverTally:
   iterations_run: per world, solver iterations summed over its running steps, shape (nworld,);
   running_steps: per world, steps it ran, shape (nworld,); batch_iterations: shape (1,), the
   largest world's iterations summed over steps. MuJoCo Warp's solve loops until no world is still
-  iterating, so this, not the mean, is what the batch paid.
+  iterating, so this, not the mean, is what the batch paid. method: the solver counted.
   """
 
-  def __init__(self, nworld: int, iterations: int):
-    self.nworld, self.iterations = nworld, iterations
+  def __init__(self, nworld: int, iterations: int, method: SolverMethod):
+    self.nworld, self.iterations, self.method = nworld, iterations, method
     self.saturated = wp.zeros(nworld, dtype=int)
     self.iterations_run = wp.zeros(nworld, dtype=int)
     self.running_steps = wp.zeros(nworld, dtype=int)
@@ -620,12 +659,12 @@ class SolverTally:
 
   def summary(self) -> dict:
     """The batch reports' fields (host sync): saturated_steps and solver_iterations per world,
-    mean_solver_iterations per running world-step, batch_solver_iterations."""
+    mean_solver_iterations per running world-step, batch_solver_iterations, solver."""
     iterations_run = self.iterations_run.numpy()
     return dict(
       saturated_steps=self.saturated.numpy(), solver_iterations=iterations_run,
       mean_solver_iterations=float(iterations_run.sum()) / max(int(self.running_steps.numpy().sum()), 1),
-      batch_solver_iterations=int(self.batch_iterations.numpy()[0]),
+      batch_solver_iterations=int(self.batch_iterations.numpy()[0]), solver=self.method,
     )
 
 
@@ -634,10 +673,10 @@ class _Batch:
 
   def __init__(
     self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None,
-    tolerance: float | None = None, fork_delay: float | None = None, capture_squeezed: bool = False,
-    resume: Resume | None = None, hold_time: float | None = None,
+    tolerance: float | None = None, solver: SolverMethod | str | None = None, fork_delay: float | None = None,
+    capture_squeezed: bool = False, resume: Resume | None = None, hold_time: float | None = None,
   ):
-    gm, model = wgm.grasp, wgm.model
+    gm, model = wgm.grasp, with_solver(wgm.model, solver)
     ids = gm.hand
     self.wgm, self.sizes = wgm, sizes
     n = self.nworld = len(poses_mesh)
@@ -713,7 +752,7 @@ class _Batch:
       lift_captured=ints(), end_time=wp.array(nan), lifted=ints(), held=ints(),
       capture_force=ints(), capture_lift=ints(), capture_end=ints(),
     )
-    self.solver = SolverTally(n, int(self.m.opt.iterations))
+    self.solver = SolverTally(n, int(self.m.opt.iterations), solver_method(model))
     self.snap = {key: self._snapshot() for key in ("force", "lift", "end")}
     self.fork_offset = None if fork_delay is None else gm.protocol.pickup.lowering_time + float(fork_delay)
     if self.fork_offset is not None:

@@ -89,7 +89,8 @@ class DirectionBatchReport:
   solver_iterations: per world, solver iterations summed over its running steps, shape (nworld,);
   mean_solver_iterations: per running world-step; batch_solver_iterations: the largest world's
   iterations summed over steps (what the batch's solve loop ran, see warp.SolverTally);
-  peak_memory: device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU)."""
+  peak_memory: device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU);
+  solver: the constraint solver it ran."""
 
   nworld: int
   steps: int
@@ -101,6 +102,7 @@ class DirectionBatchReport:
   mean_solver_iterations: float
   batch_solver_iterations: int
   peak_memory: int
+  solver: warp_backend.SolverMethod
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -186,7 +188,7 @@ class _DirectionBatch:
   def __init__(
     self, wgm: warp_backend.WarpGraspModel, forks: list[Fork], directions: np.ndarray, test: DynamicTest,
     dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
-    device_states: warp_backend.DeviceStates | None = None, sources: np.ndarray | None = None,
+    solver: warp_backend.SolverMethod | str | None = None, device_states: warp_backend.DeviceStates | None = None, sources: np.ndarray | None = None,
   ):
     gm = wgm.grasp
     ids = gm.hand
@@ -194,7 +196,7 @@ class _DirectionBatch:
     n = self.nworld = len(forks) * len(directions)
     grasp_of = np.repeat(np.arange(len(forks)), len(directions))
     axis = np.tile(DIRECTIONS[directions], (len(forks), 1))
-    cmodel = _conditions_model(wgm.model, gm, test)
+    cmodel = _conditions_model(warp_backend.with_solver(wgm.model, solver), gm, test)
     self.m = mjw.put_model(cmodel)
     self.m.opt.warn_overflow = 0
     if iterations is not None:
@@ -247,7 +249,7 @@ class _DirectionBatch:
     self.nvert = int(cmodel.flex_vertnum[gm.flex_id])
     self.step_counter = wp.zeros(1, dtype=int)
     self.done = wp.zeros(n, dtype=int)
-    self.solver = warp_backend.SolverTally(n, int(self.m.opt.iterations))
+    self.solver = warp_backend.SolverTally(n, int(self.m.opt.iterations), warp_backend.solver_method(cmodel))
     self.diverged = wp.zeros(n, dtype=int)
     self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
     self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
@@ -333,6 +335,7 @@ def run_direction_batch(
   capture_graph: bool | None = None,
   iterations: int | None = None,
   tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
   device_states: warp_backend.DeviceStates | None = None,
   sources: np.ndarray | None = None,
   progress: str | None = None,
@@ -341,7 +344,7 @@ def run_direction_batch(
 
   Returns, per fork, {direction: DirectionResult} (mujoco_c.run_direction's result per world),
   and the batch report. directions: indices into DIRECTIONS (default: all 16); iterations,
-  tolerance: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
+  tolerance, solver: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
   device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
   then seeded on the device (state forking, no host round trip) and `forks` supply only the
   small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
@@ -369,7 +372,7 @@ def run_direction_batch(
     warp_backend.advance(bar, 0)
     with wp.ScopedDevice(device):
       batch = _DirectionBatch(
-        wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance,
+        wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance, solver=solver,
         device_states=device_states, sources=sources,
       )
       overflow = batch.run(
@@ -441,6 +444,7 @@ def reorient_forks(
   chunk_steps: int = 50,
   iterations: int | None = None,
   tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
   progress: bool = False,
 ) -> tuple[ForkSet, warp_backend.BatchReport | None]:
   """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
@@ -475,7 +479,7 @@ def reorient_forks(
   )
   raised = warp_backend.simulate_pickup_batch(
     wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
-    iterations=iterations, tolerance=tolerance, fork_delay=dynamic.fork_delay, resume=resume,
+    iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=dynamic.fork_delay, resume=resume,
     hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None,
   )
   return ForkSet.of(raised, worlds, len(outcome.results)), raised.report
@@ -493,6 +497,7 @@ def run_battery_batch(
   chunk_steps: int = 50,
   iterations: int | None = None,
   tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
   progress: bool = False,
   on_batch: Callable[[str, object], None] | None = None,
 ) -> tuple[
@@ -511,7 +516,7 @@ def run_battery_batch(
   the acceleration fork is captured on the device during that hold. The reorientation forks come
   from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
   simulated twice.
-  directions: a subset of direction indices (tests); iterations, tolerance: as in
+  directions: a subset of direction indices (tests); iterations, tolerance, solver: as in
   warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr;
   on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
   mid-battery (a benchmark under a time limit) still has the batches that finished.
@@ -528,7 +533,7 @@ def run_battery_batch(
   acceleration = [t for t in dynamic_tests if t != "reorient"]
   outcome = warp_backend.simulate_pickup_batch(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
-    fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
+    solver=solver, fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
     progress="squeeze + pickup" if progress else None,
   )
   results = outcome.results
@@ -538,7 +543,7 @@ def run_battery_batch(
   if "reorient" in tests:
     forks["reorient"], report = reorient_forks(
       wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
-      iterations=iterations, tolerance=tolerance, progress=progress,
+      iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
     )
     if report is not None:
       reports["reorient_fork"] = report
@@ -553,7 +558,7 @@ def run_battery_batch(
     # seeded on the device from the fork states the batch left there (state forking)
     per_grasp, reports[name] = run_direction_batch(
       wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
-      directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
+      directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
       sizes=direction_sizes(wgm, _DYNAMIC[name], at_least=needed),
     )

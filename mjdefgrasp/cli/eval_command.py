@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     "--warp-iterations", type=int, default=None,
     help="solver iteration cap on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
   )
+  parser.add_argument(
+    "--warp-solver", default=None,
+    help="constraint solver on MuJoCo Warp, cg or newton (default: the scene's, cg, as on MuJoCo C)",
+  )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
@@ -85,6 +89,7 @@ def run(args) -> int:
     device=args.device,
     warp_tolerance=args.warp_tolerance,
     warp_iterations=args.warp_iterations,
+    warp_solver=args.warp_solver,
     progress=not args.quiet,
   )
   print(summary(table))

@@ -60,18 +60,24 @@ def fork(prepared):
   return fork
 
 
-def _both(prepared, fork, test):
+def _both(prepared, fork, test, solver=None):
   c = [mujoco_c.run_direction(prepared.grasp, fork, test, k, dynamic=DYNAMIC) for k in DIRECTIONS]
   w, report = warp_dynamic.run_direction_batch(
     prepared, [fork], test, PROTOCOL, dynamic=DYNAMIC, device="cpu", directions=DIRECTIONS,
-    iterations=CPU_ITERATIONS, sizes=SIZES,
+    iterations=CPU_ITERATIONS, sizes=SIZES, solver=solver,
   )
   assert report.nworld == len(DIRECTIONS) and report.reruns == ()
+  assert report.solver is warp_backend.SolverMethod(solver or "cg")
   return c, [w[0][k] for k in DIRECTIONS]
 
 
-def test_linear_failure_acceleration_matches_mujoco_c(prepared, fork):
-  c, w = _both(prepared, fork, DynamicTest.LINEAR)
+# The direction batches run on either Warp solver (both minimize the same problem) against C's CG.
+SOLVERS = pytest.mark.parametrize("solver", [None, "newton"], ids=["scene_solver", "newton"])
+
+
+@SOLVERS
+def test_linear_failure_acceleration_matches_mujoco_c(prepared, fork, solver):
+  c, w = _both(prepared, fork, DynamicTest.LINEAR, solver)
   for cr, wr in zip(c, w):
     assert not wr.failure_reason
     assert wr.timed_out == cr.timed_out
@@ -81,8 +87,9 @@ def test_linear_failure_acceleration_matches_mujoco_c(prepared, fork):
       assert abs(wr.failure_acceleration - cr.failure_acceleration) <= PER_DIRECTION_LIMIT * cr.failure_acceleration
 
 
-def test_angular_failure_acceleration_matches_mujoco_c(prepared, fork):
-  c, w = _both(prepared, fork, DynamicTest.ANGULAR)
+@SOLVERS
+def test_angular_failure_acceleration_matches_mujoco_c(prepared, fork, solver):
+  c, w = _both(prepared, fork, DynamicTest.ANGULAR, solver)
   c_acc = np.array([r.failure_acceleration for r in c])
   w_acc = np.array([r.failure_acceleration for r in w])
   assert np.all(np.isfinite(w_acc)) and not any(r.failure_reason for r in w)

@@ -284,6 +284,10 @@ def evaluate(
     "poses": hashlib.sha256(np.ascontiguousarray(grasp_set.poses).tobytes()).hexdigest(),
     "mesh": hashlib.sha256(np.ascontiguousarray(obj.tet.nodes).tobytes()).hexdigest(),
   }
+  if backend == "warp":
+    from mjdefgrasp.backends import warp as warp_backend
+
+    config["warp_settings"] = warp_backend.hashed_settings()
   if backend == "warp" and warp_tolerance is not None:  # only then, so earlier runs' hashes still resume
     config["warp_tolerance"] = warp_tolerance
   if backend == "warp" and warp_iterations is not None:

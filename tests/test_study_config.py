@@ -109,6 +109,21 @@ def test_config_hash_ignores_the_unit_lists_but_not_the_physics(tmp_path):
   assert study.config_hash(slower) != study.config_hash(config)
 
 
+def test_warp_study_hash_holds_the_backend_collider_setting(tmp_path, monkeypatch):
+  pytest.importorskip("mujoco_warp")
+  from mjdefgrasp.backends import warp as warp_backend
+
+  config = dataclasses.replace(study.load_config(_write(tmp_path)), backend=study.Backend.WARP)
+  before = study.config_hash(config)
+  monkeypatch.setattr(warp_backend, "WARP_CCD_TOLERANCE", 2 * warp_backend.WARP_CCD_TOLERANCE)
+  assert study.config_hash(config) != before
+  # the MuJoCo C backend's hash does not depend on Warp's settings (earlier studies still resume)
+  c_config = dataclasses.replace(config, backend=study.Backend.MUJOCO)
+  c_hash = study.config_hash(c_config)
+  monkeypatch.setattr(warp_backend, "WARP_CCD_TOLERANCE", 4 * warp_backend.WARP_CCD_TOLERANCE)
+  assert study.config_hash(c_config) == c_hash
+
+
 @pytest.mark.parametrize("units, grasps, cores", [(36, 50, 16), (4, 1, 2), (4, 2, 2), (3, 1, 16), (1, 1, 1), (10, 3, 64)])
 def test_parallelism_never_oversubscribes(units, grasps, cores):
   at_once, jobs = study.parallelism(units, grasps, cores)

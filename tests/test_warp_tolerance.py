@@ -48,3 +48,21 @@ def test_unknown_warp_solver_is_an_input_error(tmp_path):
   from mjdefgrasp.api import WARP_SOLVERS
 
   assert WARP_SOLVERS == tuple(method.value for method in warp_backend.SolverMethod)
+
+
+def test_backend_collider_setting_is_part_of_a_warp_run_hash(monkeypatch, tmp_path):
+  # results simulated under another float32 collider tolerance are never resumed into a run
+  from mjdefgrasp.backends import warp as warp_backend
+
+  def battery(prepared, poses, protocol, **options):
+    raise _Stop
+
+  monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
+  hashes = []
+  for tolerance in (warp_backend.WARP_CCD_TOLERANCE, 2 * warp_backend.WARP_CCD_TOLERANCE):
+    monkeypatch.setattr(warp_backend, "WARP_CCD_TOLERANCE", tolerance)
+    out = tmp_path / f"run_{tolerance:g}"
+    with pytest.raises(_Stop):
+      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", out=out, progress=False)
+    hashes.append((out / "config.hash").read_text())
+  assert hashes[0] != hashes[1]

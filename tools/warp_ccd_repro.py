@@ -7,7 +7,8 @@ printed them for the failing step's collision, the platform's size and pose, the
 settings of the scene) in a two-geom model, and prints the contacts MuJoCo C and MuJoCo Warp
 find for it and for small moves of the element. A Warp contact whose distance or normal
 disagrees with C's (the reference: float64, its own convex collider), or whose point is not on
-the element, is flagged.
+the element, is flagged. Warp runs each case twice: at the scene's collider tolerance (the bug)
+and through the backend's `put_warp_model`, whose float32 floor (WARP_CCD_TOLERANCE) avoids it.
 
   PYTHONPATH=. python tools/warp_ccd_repro.py [--device cpu|cuda]
 """
@@ -15,9 +16,13 @@ the element, is flagged.
 from __future__ import annotations
 
 import argparse
+import pathlib
+import sys
 
 import mujoco
 import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 # Recorded by warp_nan_probe.py (grasp 3 of .parity/prism50, cap 100, tolerance 1e-4), step 455 as its collision saw it:
 # flex element 1456's vertices [m] and the platform geom; radius and CCD settings are the scene's.
@@ -36,7 +41,9 @@ CCD_ITERATIONS, CCD_TOLERANCE = 35, 1e-6
 # its box, grown by the flex radius and this tolerance.
 POINT_TOLERANCE = 1e-4  # [m]
 NORMAL_TOLERANCE = np.deg2rad(1.0)  # [rad] between C's and Warp's contact normals
-DISTANCE_TOLERANCE = 1e-6  # [m] between C's and Warp's distances (float32 against float64)
+# [m] between C's and Warp's distances (float32 against float64): the Warp collider's own
+# tolerance, at least 1 um
+DISTANCE_TOLERANCE = 1e-6
 
 
 def _model(vertices: np.ndarray) -> mujoco.MjModel:
@@ -58,13 +65,16 @@ def _c_contacts(d: mujoco.MjData) -> list[tuple[float, np.ndarray, np.ndarray]]:
   return [(float(c.dist), c.pos.copy(), c.frame[:3].copy()) for c in d.contact[: d.ncon]]
 
 
-def _warp_contacts(m: mujoco.MjModel, d: mujoco.MjData, device: str) -> list[tuple[float, np.ndarray, np.ndarray]]:
-  """Warp's contacts for the same state as C's forward pass d."""
+def _warp_contacts(m: mujoco.MjModel, d: mujoco.MjData, device: str, *, backend: bool) -> list[tuple[float, np.ndarray, np.ndarray]]:
+  """Warp's contacts for the same state as C's forward pass d; backend: through the Warp
+  backend's put_warp_model (its float32 collider tolerance) instead of plain put_model."""
   import mujoco_warp as mjw
   import warp as wp
 
+  from mjdefgrasp.backends import warp as warp_backend
+
   with wp.ScopedDevice(device):
-    mw = mjw.put_model(m)
+    mw = warp_backend.put_warp_model(m) if backend else mjw.put_model(m)
     dw = mjw.put_data(m, d, nworld=1, nconmax=64, njmax=256)
     mjw.forward(mw, dw)
     n = int(dw.nacon.numpy()[0])
@@ -72,8 +82,8 @@ def _warp_contacts(m: mujoco.MjModel, d: mujoco.MjData, device: str) -> list[tup
   return [(float(dist[i]), pos[i].astype(float), frame[i][0].astype(float)) for i in range(n)]
 
 
-def _disagreements(c, w, vertices: np.ndarray) -> list[str]:
-  """How Warp's contacts w differ from C's c (empty: they agree)."""
+def _disagreements(c, w, vertices: np.ndarray, distance_tolerance: float) -> list[str]:
+  """How Warp's contacts w differ from C's c (empty: they agree); distance_tolerance [m]."""
   if len(c) != len(w):
     return [f"{len(w)} Warp contacts, {len(c)} C contacts"]
   grow = FLEX_RADIUS + POINT_TOLERANCE
@@ -85,7 +95,7 @@ def _disagreements(c, w, vertices: np.ndarray) -> list[str]:
       continue
     if not (np.all(wpos >= low) and np.all(wpos <= high)):
       reasons.append("Warp point off the element")
-    if abs(cdist - wdist) > DISTANCE_TOLERANCE:
+    if abs(cdist - wdist) > distance_tolerance:
       reasons.append(f"distances differ by {abs(cdist - wdist):.3g} m")
     angle = np.rad2deg(np.arccos(np.clip(np.dot(cnormal, wnormal) / max(np.linalg.norm(wnormal), 1e-30), -1, 1)))
     if np.deg2rad(angle) > NORMAL_TOLERANCE:
@@ -121,17 +131,26 @@ def main() -> None:
     f"tilted {tilt} rad about x": (ELEMENT - ELEMENT[1]) @ rotation.T + ELEMENT[1],
     "raised 0.1 mm (no contact)": ELEMENT + [0.0, 0.0, 1e-4],
   }
-  disagreements = 0
-  for label, vertices in cases.items():
-    m = _model(vertices)
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    c, w = _c_contacts(d), _warp_contacts(m, d, args.device)
-    reasons = _disagreements(c, w, vertices)
-    disagreements += bool(reasons)
-    print(f"{label}: {'DISAGREE (' + ', '.join(reasons) + ')' if reasons else 'agree'}\n  MuJoCo C:           {_text(c)}\n  MuJoCo Warp ({args.device}): {_text(w)}")
-  print(f"Warp disagrees with C on {disagreements} of {len(cases)} configurations"
-        f" (agreeing: the same number of contacts, distances within {DISTANCE_TOLERANCE * 1e6:g} um, normals within"
+  from mjdefgrasp.backends.warp import WARP_CCD_TOLERANCE
+
+  summary = []
+  for backend in (False, True):
+    tolerance = max(CCD_TOLERANCE, WARP_CCD_TOLERANCE) if backend else CCD_TOLERANCE
+    setting = f"Warp at {'the backend' if backend else 'the scene'}'s ccd_tolerance {tolerance:g}"
+    print(f"\n{setting} (MuJoCo C at the scene's, {CCD_TOLERANCE:g}):")
+    disagreements = 0
+    for label, vertices in cases.items():
+      m = _model(vertices)
+      d = mujoco.MjData(m)
+      mujoco.mj_forward(m, d)
+      c, w = _c_contacts(d), _warp_contacts(m, d, args.device, backend=backend)
+      reasons = _disagreements(c, w, vertices, max(DISTANCE_TOLERANCE, tolerance))
+      disagreements += bool(reasons)
+      print(f"{label}: {'DISAGREE (' + ', '.join(reasons) + ')' if reasons else 'agree'}\n  MuJoCo C:           {_text(c)}\n  MuJoCo Warp ({args.device}): {_text(w)}")
+    summary.append(f"{setting}: Warp disagrees with C on {disagreements} of {len(cases)} configurations")
+  print()
+  print("\n".join(summary))
+  print(f"(agreeing: the same number of contacts, distances within Warp's ccd_tolerance (at least {DISTANCE_TOLERANCE * 1e6:g} um), normals within"
         f" {np.rad2deg(NORMAL_TOLERANCE):g} deg, Warp's point on the element within {POINT_TOLERANCE * 1e3:g} mm)")
 
 

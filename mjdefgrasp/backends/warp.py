@@ -74,6 +74,12 @@ MAX_RERUNS = 6
 STATE_ROWS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")
 # Steps beyond the longest possible protocol before a world counts as stuck (a safety net).
 EXTRA_STEPS = 100
+# Floor of the convex collider's tolerance on the Warp model [m]. MuJoCo's default, 1e-6, is set
+# for float64; in MuJoCo Warp's float32 EPA, an element edge lying flat on a box face ended on a
+# degenerate face: the right depth but a NaN point and a zero normal, which turned the whole
+# constraint solve NaN (prism grasp 3 on Warp's CPU device, `tools/warp_ccd_repro.py`). At 1e-5
+# that contact and its perturbations agree with MuJoCo C's float64 one to within 1 um and 1 deg.
+WARP_CCD_TOLERANCE = 1e-5
 
 
 class Device(str, enum.Enum):
@@ -106,6 +112,22 @@ def with_solver(model: mujoco.MjModel, solver: SolverMethod | str | None) -> muj
   out = copy.copy(model)
   out.opt.solver = _MJ_SOLVER[method]
   return out
+
+
+def hashed_settings() -> dict:
+  """The backend's own settings that change its results, for the config hash of a warp run or
+  study: a resumed run never mixes grasps simulated under other settings."""
+  return {"ccd_tolerance": WARP_CCD_TOLERANCE}
+
+
+def put_warp_model(model: mujoco.MjModel):
+  """MuJoCo Warp's Model of `model` with the backend's float32 settings: overflows are read from
+  d.overflow and handled, not printed, and the convex collider's tolerance is at least
+  WARP_CCD_TOLERANCE (as put_model itself floors the constraint solver's tolerance)."""
+  m = mjw.put_model(model)
+  m.opt.warn_overflow = 0
+  m.opt.ccd_tolerance.fill_(max(float(model.opt.ccd_tolerance), WARP_CCD_TOLERANCE))
+  return m
 
 
 def solver_method(model: mujoco.MjModel) -> SolverMethod:
@@ -680,8 +702,7 @@ class _Batch:
     ids = gm.hand
     self.wgm, self.sizes = wgm, sizes
     n = self.nworld = len(poses_mesh)
-    self.m = mjw.put_model(model)
-    self.m.opt.warn_overflow = 0  # overflows are read from d.overflow and handled, not printed
+    self.m = put_warp_model(model)
     if iterations is not None:
       if iterations < 1:
         raise InputError(f"solver iterations must be >= 1, got {iterations}")

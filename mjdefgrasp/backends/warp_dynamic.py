@@ -197,8 +197,7 @@ class _DirectionBatch:
     grasp_of = np.repeat(np.arange(len(forks)), len(directions))
     axis = np.tile(DIRECTIONS[directions], (len(forks), 1))
     cmodel = _conditions_model(warp_backend.with_solver(wgm.model, solver), gm, test)
-    self.m = mjw.put_model(cmodel)
-    self.m.opt.warn_overflow = 0
+    self.m = warp_backend.put_warp_model(cmodel)
     if iterations is not None:
       self.m.opt.iterations = int(iterations)
     if tolerance is not None:

@@ -371,6 +371,10 @@ def config_hash(config: StudyConfig) -> str:
     "protocol": dataclasses.asdict(config.protocol),
     "dynamic": dataclasses.asdict(config.dynamic),
   }
+  if config.backend is Backend.WARP:
+    from mjdefgrasp.backends import warp as warp_backend
+
+    plain["warp_settings"] = warp_backend.hashed_settings()
   return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
 
 

@@ -78,7 +78,8 @@ EXTRA_STEPS = 100
 # for float64; in MuJoCo Warp's float32 EPA, an element edge lying flat on a box face ended on a
 # degenerate face: the right depth but a NaN point and a zero normal, which turned the whole
 # constraint solve NaN (prism grasp 3 on Warp's CPU device, `tools/warp_ccd_repro.py`). At 1e-5
-# that contact and its perturbations agree with MuJoCo C's float64 one to within 1 um and 1 deg.
+# that contact and five perturbations of it agree with MuJoCo C's float64 ones (depths within
+# the tolerance, normals within 1 deg).
 WARP_CCD_TOLERANCE = 1e-5
 
 

@@ -188,7 +188,8 @@ class _DirectionBatch:
   def __init__(
     self, wgm: warp_backend.WarpGraspModel, forks: list[Fork], directions: np.ndarray, test: DynamicTest,
     dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
-    solver: warp_backend.SolverMethod | str | None = None, device_states: warp_backend.DeviceStates | None = None, sources: np.ndarray | None = None,
+    solver: warp_backend.SolverMethod | str | None = None, device_states: warp_backend.DeviceStates | None = None,
+    sources: np.ndarray | None = None,
   ):
     gm = wgm.grasp
     ids = gm.hand

@@ -32,7 +32,7 @@ def test_recorded_contact_agrees_with_mujoco_c_through_the_backend(repro):
   d = mujoco.MjData(m)
   mujoco.mj_forward(m, d)
   c = repro._c_contacts(d)
-  w = repro._warp_contacts(m, d, "cpu", backend=True)
+  w = repro._warp_contacts(m, d, "cpu")
   assert len(c) == 1
   assert repro._disagreements(c, w, repro.ELEMENT, warp_backend.WARP_CCD_TOLERANCE) == [], (c, w)
 

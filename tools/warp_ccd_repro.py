@@ -7,10 +7,11 @@ printed them for the failing step's collision, the platform's size and pose, the
 settings of the scene) in a two-geom model, and prints the contacts MuJoCo C and MuJoCo Warp
 find for it and for small moves of the element. A Warp contact whose distance or normal
 disagrees with C's (the reference: float64, its own convex collider), or whose point is not on
-the element, is flagged. Warp runs each case twice: at the scene's collider tolerance (the bug)
-and through the backend's `put_warp_model`, whose float32 floor (WARP_CCD_TOLERANCE) avoids it.
+the element, is flagged. Warp runs the cases at the scene's collider tolerance (the bug; or at
+each --warp-ccd-tolerance) and through the backend's `put_warp_model`, whose float32 floor
+(WARP_CCD_TOLERANCE) avoids it.
 
-  PYTHONPATH=. python tools/warp_ccd_repro.py [--device cpu|cuda]
+  PYTHONPATH=. python tools/warp_ccd_repro.py [--device cpu|cuda] [--warp-ccd-tolerance 1e-6 1.5e-6 2e-6 1e-5]
 """
 
 from __future__ import annotations
@@ -65,16 +66,22 @@ def _c_contacts(d: mujoco.MjData) -> list[tuple[float, np.ndarray, np.ndarray]]:
   return [(float(c.dist), c.pos.copy(), c.frame[:3].copy()) for c in d.contact[: d.ncon]]
 
 
-def _warp_contacts(m: mujoco.MjModel, d: mujoco.MjData, device: str, *, backend: bool) -> list[tuple[float, np.ndarray, np.ndarray]]:
-  """Warp's contacts for the same state as C's forward pass d; backend: through the Warp
-  backend's put_warp_model (its float32 collider tolerance) instead of plain put_model."""
+def _warp_contacts(
+  m: mujoco.MjModel, d: mujoco.MjData, device: str, *, ccd_tolerance: float | None = None,
+) -> list[tuple[float, np.ndarray, np.ndarray]]:
+  """Warp's contacts for the same state as C's forward pass d: through the Warp backend's
+  put_warp_model (its float32 collider tolerance), or plain put_model at `ccd_tolerance` [m]."""
   import mujoco_warp as mjw
   import warp as wp
 
   from mjdefgrasp.backends import warp as warp_backend
 
   with wp.ScopedDevice(device):
-    mw = warp_backend.put_warp_model(m) if backend else mjw.put_model(m)
+    if ccd_tolerance is None:
+      mw = warp_backend.put_warp_model(m)
+    else:
+      mw = mjw.put_model(m)
+      mw.opt.ccd_tolerance.fill_(ccd_tolerance)
     dw = mjw.put_data(m, d, nworld=1, nconmax=64, njmax=256)
     mjw.forward(mw, dw)
     n = int(dw.nacon.numpy()[0])
@@ -115,6 +122,8 @@ def _text(contacts) -> str:
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+  parser.add_argument("--warp-ccd-tolerance", type=float, nargs="+", default=[CCD_TOLERANCE],
+                      help="Warp collider tolerance(s) [m] to run the cases at besides the backend's (default: the scene's)")
   args = parser.parse_args()
   import warp as wp
 
@@ -134,16 +143,17 @@ def main() -> None:
   from mjdefgrasp.backends.warp import WARP_CCD_TOLERANCE
 
   summary = []
-  for backend in (False, True):
-    tolerance = max(CCD_TOLERANCE, WARP_CCD_TOLERANCE) if backend else CCD_TOLERANCE
-    setting = f"Warp at {'the backend' if backend else 'the scene'}'s ccd_tolerance {tolerance:g}"
+  settings = [(f"Warp at ccd_tolerance {t:g}", t, t) for t in args.warp_ccd_tolerance]
+  settings.append((f"Warp through the backend (ccd_tolerance {max(CCD_TOLERANCE, WARP_CCD_TOLERANCE):g})", None,
+                   max(CCD_TOLERANCE, WARP_CCD_TOLERANCE)))
+  for setting, given, tolerance in settings:
     print(f"\n{setting} (MuJoCo C at the scene's, {CCD_TOLERANCE:g}):")
     disagreements = 0
     for label, vertices in cases.items():
       m = _model(vertices)
       d = mujoco.MjData(m)
       mujoco.mj_forward(m, d)
-      c, w = _c_contacts(d), _warp_contacts(m, d, args.device, backend=backend)
+      c, w = _c_contacts(d), _warp_contacts(m, d, args.device, ccd_tolerance=given)
       reasons = _disagreements(c, w, vertices, max(DISTANCE_TOLERANCE, tolerance))
       disagreements += bool(reasons)
       print(f"{label}: {'DISAGREE (' + ', '.join(reasons) + ')' if reasons else 'agree'}\n  MuJoCo C:           {_text(c)}\n  MuJoCo Warp ({args.device}): {_text(w)}")

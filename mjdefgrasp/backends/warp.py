@@ -77,10 +77,11 @@ EXTRA_STEPS = 100
 # Floor of the convex collider's tolerance on the Warp model [m]. MuJoCo's default, 1e-6, is set
 # for float64; in MuJoCo Warp's float32 EPA, an element edge lying flat on a box face ended on a
 # degenerate face: the right depth but a NaN point and a zero normal, which turned the whole
-# constraint solve NaN (prism grasp 3 on Warp's CPU device, `tools/warp_ccd_repro.py`). At 1e-5
-# that contact and five perturbations of it agree with MuJoCo C's float64 ones (depths within
-# the tolerance, normals within 1 deg).
-WARP_CCD_TOLERANCE = 1e-5
+# constraint solve NaN (prism grasp 3 on Warp's CPU device). `tools/warp_ccd_repro.py` finds that
+# contact wrong up to 1.5e-6 and, from 2e-6, it and five perturbations of it agree with MuJoCo C's
+# float64 ones. The floor is the smallest that works: the tolerance loosens every contact's
+# depth, and at 1e-5 a grasp of the tests' 36-node box that C holds dropped on Warp.
+WARP_CCD_TOLERANCE = 2e-6
 
 
 class Device(str, enum.Enum):

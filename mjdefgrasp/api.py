@@ -41,9 +41,6 @@ class Test(enum.Enum):
 
 
 ALL_TESTS = tuple(Test)
-# The Warp backend's constraint solvers (backends.warp.SolverMethod), named here so that
-# validating an option does not import Warp.
-WARP_SOLVERS = ("cg", "newton")
 _DYNAMIC = {Test.REORIENT: DynamicTest.REORIENT, Test.LINEAR: DynamicTest.LINEAR, Test.ANGULAR: DynamicTest.ANGULAR}
 
 
@@ -265,8 +262,10 @@ def evaluate(
     raise InputError(f"--warp-tolerance must be > 0, got {warp_tolerance}")
   if warp_iterations is not None and warp_iterations < 1:
     raise InputError(f"--warp-iterations must be >= 1, got {warp_iterations}")
-  if warp_solver is not None and warp_solver not in WARP_SOLVERS:
-    raise InputError(f"--warp-solver must be one of {list(WARP_SOLVERS)}, got {warp_solver!r}")
+  if warp_solver is not None:
+    from mjdefgrasp.backends import warp as warp_backend
+
+    warp_solver = warp_backend.SolverMethod.parse(warp_solver).value
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
@@ -288,12 +287,9 @@ def evaluate(
     from mjdefgrasp.backends import warp as warp_backend
 
     config["warp_settings"] = warp_backend.hashed_settings()
-  if backend == "warp" and warp_tolerance is not None:  # only then, so earlier runs' hashes still resume
-    config["warp_tolerance"] = warp_tolerance
-  if backend == "warp" and warp_iterations is not None:
-    config["warp_iterations"] = warp_iterations
-  if backend == "warp" and warp_solver is not None:
-    config["warp_solver"] = warp_solver
+    # each option only when given, so earlier runs' hashes still resume
+    options = {"warp_tolerance": warp_tolerance, "warp_iterations": warp_iterations, "warp_solver": warp_solver}
+    config.update({key: value for key, value in options.items() if value is not None})
   config_hash = hashlib.sha256(json.dumps(config, sort_keys=True, default=_plain).encode()).hexdigest()
   store = ResultStore(out_dir, config_hash=config_hash)
   jobs = max(1, jobs or os.cpu_count() or 1)

@@ -16,16 +16,22 @@ class _Stop(Exception):
 SETTINGS = ("tolerance", "iterations", "solver")
 
 
-@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100), ("solver", "newton")])
-def test_warp_solver_setting_reaches_the_battery_batch(monkeypatch, tmp_path, setting, value):
-  others = [name for name in SETTINGS if name != setting]
-  seen = {}
+@pytest.fixture
+def seen(monkeypatch):
+  """The options evaluate hands the Warp battery, which then stops the run (_Stop)."""
+  options_seen = {}
 
   def battery(prepared, poses, protocol, **options):
-    seen.update(options, nworld=len(poses))
+    options_seen.update(options, nworld=len(poses))
     raise _Stop
 
   monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
+  return options_seen
+
+
+@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100), ("solver", "newton")])
+def test_warp_solver_setting_reaches_the_battery_batch(seen, tmp_path, setting, value):
+  others = [name for name in SETTINGS if name != setting]
   hashes = []
   for given in (None, value):
     out = tmp_path / f"run_{given}"
@@ -42,22 +48,16 @@ def test_unknown_warp_solver_is_an_input_error(tmp_path):
   from mjdefgrasp.backends import warp as warp_backend
   from mjdefgrasp.errors import InputError
 
-  with pytest.raises(InputError, match="--warp-solver must be one of"):
+  with pytest.raises(InputError, match="--warp-solver must be one of") as error:
     evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", warp_solver="pgs", out=tmp_path, progress=False)
-  # the option's names without importing Warp are the backend's
-  from mjdefgrasp.api import WARP_SOLVERS
-
-  assert WARP_SOLVERS == tuple(method.value for method in warp_backend.SolverMethod)
+  # the message names the backend's solvers
+  assert str([method.value for method in warp_backend.SolverMethod]) in str(error.value)
 
 
-def test_backend_collider_setting_is_part_of_a_warp_run_hash(monkeypatch, tmp_path):
+def test_backend_collider_setting_is_part_of_a_warp_run_hash(seen, monkeypatch, tmp_path):
   # results simulated under another float32 collider tolerance are never resumed into a run
   from mjdefgrasp.backends import warp as warp_backend
 
-  def battery(prepared, poses, protocol, **options):
-    raise _Stop
-
-  monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
   hashes = []
   for tolerance in (warp_backend.WARP_CCD_TOLERANCE, 2 * warp_backend.WARP_CCD_TOLERANCE):
     monkeypatch.setattr(warp_backend, "WARP_CCD_TOLERANCE", tolerance)

@@ -144,8 +144,8 @@ def main() -> None:
 
   summary = []
   settings = [(f"Warp at ccd_tolerance {t:g}", t, t) for t in args.warp_ccd_tolerance]
-  settings.append((f"Warp through the backend (ccd_tolerance {max(CCD_TOLERANCE, WARP_CCD_TOLERANCE):g})", None,
-                   max(CCD_TOLERANCE, WARP_CCD_TOLERANCE)))
+  backend_tolerance = max(CCD_TOLERANCE, WARP_CCD_TOLERANCE)  # put_warp_model's rule
+  settings.append((f"Warp through the backend (ccd_tolerance {backend_tolerance:g})", None, backend_tolerance))
   for setting, given, tolerance in settings:
     print(f"\n{setting} (MuJoCo C at the scene's, {CCD_TOLERANCE:g}):")
     disagreements = 0

@@ -97,6 +97,13 @@ class SolverMethod(str, enum.Enum):
   CG = "cg"
   NEWTON = "newton"
 
+  @classmethod
+  def parse(cls, name: SolverMethod | str) -> SolverMethod:
+    try:
+      return cls(name)
+    except ValueError:
+      raise InputError(f"--warp-solver must be one of {[m.value for m in cls]}, got {name!r}") from None
+
 
 _MJ_SOLVER = {SolverMethod.CG: mujoco.mjtSolver.mjSOL_CG, SolverMethod.NEWTON: mujoco.mjtSolver.mjSOL_NEWTON}
 
@@ -107,12 +114,8 @@ def with_solver(model: mujoco.MjModel, solver: SolverMethod | str | None) -> muj
   buffers (Newton's Hessian and its Cholesky tiles) from it."""
   if solver is None:
     return model
-  try:
-    method = SolverMethod(solver)
-  except ValueError:
-    raise InputError(f"the Warp solver must be one of {[m.value for m in SolverMethod]}, got {solver!r}") from None
   out = copy.copy(model)
-  out.opt.solver = _MJ_SOLVER[method]
+  out.opt.solver = _MJ_SOLVER[SolverMethod.parse(solver)]
   return out
 
 

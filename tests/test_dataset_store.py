@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from mjdefgrasp import _files
 from mjdefgrasp.dataset import store
 
 from _study_small import child_pythonpath
@@ -26,7 +27,7 @@ def _writer_stuck_in_write(target: pathlib.Path) -> subprocess.Popen:
   code = textwrap.dedent(
     f"""
     import pathlib, time
-    from mjdefgrasp.dataset.store import atomic_write
+    from mjdefgrasp._files import atomic_write
 
     def write(p):
       p.write_text("half")
@@ -55,7 +56,7 @@ def test_killed_writer_leaves_old_file_and_next_write_removes_its_temporary(tmp_
 
   live = _writer_stuck_in_write(target)  # a writer still running keeps its temporary
   try:
-    store.atomic_write(target, lambda p: p.write_text("resumed"))
+    _files.atomic_write(target, lambda p: p.write_text("resumed"))
     assert target.read_text() == "resumed"
     assert not orphan.exists()
     assert (tmp_path / f".{target.name}.{live.pid}.tmp").exists()
@@ -74,7 +75,7 @@ def test_orphans_of_other_paths_and_foreign_names_are_kept(tmp_path):
     path.write_text("x")
   orphan = tmp_path / f".a.h5.{dead.pid}.tmp"
   orphan.write_text("x")
-  assert store.remove_orphaned_temporaries(target) == [orphan]
+  assert _files.remove_orphaned_temporaries(target) == [orphan]
   assert all(path.exists() for path in kept)
 
 
@@ -86,7 +87,7 @@ def test_temporary_of_an_unreaped_killed_writer_is_removed(tmp_path):
   try:
     orphan = tmp_path / f".a.h5.{zombie.pid}.tmp"
     orphan.write_text("x")
-    assert store.remove_orphaned_temporaries(tmp_path / "a.h5") == [orphan]
+    assert _files.remove_orphaned_temporaries(tmp_path / "a.h5") == [orphan]
   finally:
     zombie.wait()
 

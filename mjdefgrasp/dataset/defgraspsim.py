@@ -24,7 +24,8 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import schema
-from mjdefgrasp.dataset.store import atomic_write, number_text
+from mjdefgrasp._files import atomic_write
+from mjdefgrasp.dataset.store import number_text
 from mjdefgrasp.errors import InputError
 
 NUM_DIRECTIONS = 16  # D: the regular directions of PROTOCOL.md

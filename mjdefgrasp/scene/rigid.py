@@ -9,12 +9,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import pathlib
 
 import numpy as np
 import trimesh
 
+from mjdefgrasp._files import atomic_save_npz
 from mjdefgrasp.tetra.mesher import default_cache_dir
 
 _CACHE_FORMAT = 1
@@ -68,7 +68,5 @@ def convex_parts(
   for i, part in enumerate(parts):
     arrays[f"v{i}"] = np.asarray(part.vertices)
     arrays[f"f{i}"] = np.asarray(part.faces)
-  partial = cache_file.with_suffix(f".{os.getpid()}.partial.npz")
-  np.savez(partial, **arrays)
-  os.replace(partial, cache_file)
+  atomic_save_npz(cache_file, **arrays)
   return parts

@@ -22,6 +22,7 @@ import time
 import numpy as np
 import trimesh
 
+from mjdefgrasp._files import atomic_save_npz
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.tetra.quality import QualityReport, quality_report
 from mjdefgrasp.tetra.tetmesh import TetMesh, oriented
@@ -145,10 +146,8 @@ def tetrahedralize(
   mesh = clean(nodes, tets, source=source)
   if use_cache:
     cache_file.parent.mkdir(parents=True, exist_ok=True)
-    # Write then rename so a killed build never leaves a truncated entry behind.
-    partial = cache_file.with_suffix(f".{os.getpid()}.partial.npz")
-    np.savez(partial, nodes=mesh.nodes, tets=mesh.tets)
-    os.replace(partial, cache_file)
+    # Through a rename, so a killed build never leaves a truncated entry behind.
+    atomic_save_npz(cache_file, nodes=mesh.nodes, tets=mesh.tets)
   return TetraResult(
     mesh=mesh,
     quality=quality_report(mesh, surface_volume=float(surface.volume)),

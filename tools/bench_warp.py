@@ -189,13 +189,13 @@ def bench_warp_steps(
       seconds = time.perf_counter() - started
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       peak = (wp.get_mempool_used_mem_high(device) - base) if device == "cuda" else 0
-      solver = batch.solver.summary()
-      at_cap = solver["saturated_steps"]  # per world, steps whose solve stopped at the iteration cap
+      tally = batch.solver.summary()
+      at_cap = tally["saturated_steps"]  # per world, steps whose solve stopped at the iteration cap
       return dict(
         nworld=nworld, tolerance=tolerance, iterations=iterations, solver=solver, world_steps_per_s=nworld * steps / seconds, steps=steps, seconds=seconds,
         buffer_overflow=bool(overflow & warp_backend.BUFFER_OVERFLOWS), iteration_cap_hit=bool(overflow & 512),
-        mean_solver_iterations=solver["mean_solver_iterations"],
-        batch_solver_iterations_per_step=solver["batch_solver_iterations"] / stepped,
+        mean_solver_iterations=tally["mean_solver_iterations"],
+        batch_solver_iterations_per_step=tally["batch_solver_iterations"] / stepped,
         worlds_at_cap=int(np.count_nonzero(at_cap)), world_steps_at_cap_share=float(at_cap.sum()) / (nworld * stepped),
         peak_memory_per_world=peak / nworld, sizes=vars(sizes).copy(),
       )

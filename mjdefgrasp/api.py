@@ -206,6 +206,24 @@ def _arrays(result) -> dict[str, np.ndarray]:
   return arrays
 
 
+def check_warp_options(tolerance: float | None, iterations: int | None, solver: str | None, *,
+                       prefix: str = "--warp-") -> str | None:
+  """Raises InputError for a Warp solver setting that makes no sense; returns the solver's name.
+
+  tolerance: [-], > 0; iterations: cap [-], >= 1; solver: "cg" or "newton". None: the scene's.
+  prefix names the settings in the message ("--warp-" for the CLI, "warp." for a study file).
+  """
+  if tolerance is not None and (isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not tolerance > 0):
+    raise InputError(f"{prefix}tolerance must be > 0, got {tolerance!r}")
+  if iterations is not None and (isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1):
+    raise InputError(f"{prefix}iterations must be a whole number >= 1, got {iterations!r}")
+  if solver is None:
+    return None
+  from mjdefgrasp.backends import warp as warp_backend
+
+  return warp_backend.SolverMethod.parse(solver, option=f"{prefix}solver").value
+
+
 def evaluate(
   object: str | pathlib.Path = "prism",
   *,
@@ -258,14 +276,7 @@ def evaluate(
   """
   tests = parse_tests(tests)
   backend = resolve_backend(backend, tests)
-  if warp_tolerance is not None and not warp_tolerance > 0:
-    raise InputError(f"--warp-tolerance must be > 0, got {warp_tolerance}")
-  if warp_iterations is not None and warp_iterations < 1:
-    raise InputError(f"--warp-iterations must be >= 1, got {warp_iterations}")
-  if warp_solver is not None:
-    from mjdefgrasp.backends import warp as warp_backend
-
-    warp_solver = warp_backend.SolverMethod.parse(warp_solver).value
+  warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))

@@ -71,6 +71,12 @@ def test_command_line_overrides(tmp_path):
     ("units_per_gpu=1.5", "units_per_gpu must be a whole number, got 1.5"),
     ("jobs=true", "jobs must be a whole number, got True"),
     ("units_per_gpu=0", "units_per_gpu must be at least 1, got 0"),
+    ("warp.tolerance=0", "warp.tolerance must be > 0, got 0.0"),
+    ("warp.iterations=0", "warp.iterations must be a whole number >= 1, got 0"),
+    ("warp.iterations=1.5", "warp.iterations cannot be 1.5"),
+    ("warp.solver='pgs'", "warp.solver must be one of ['cg', 'newton'], got 'pgs'"),
+    ("warp.tol=1e-4", "unknown setting warp.tol; known: tolerance, iterations, solver"),
+    ("warp=3", "warp is a table of settings"),
   ],
 )
 def test_bad_settings_are_named(tmp_path, override, message):
@@ -122,6 +128,37 @@ def test_warp_study_hash_holds_the_backend_collider_setting(tmp_path, monkeypatc
   c_hash = study.config_hash(c_config)
   monkeypatch.setattr(warp_backend, "WARP_CCD_TOLERANCE", 4 * warp_backend.WARP_CCD_TOLERANCE)
   assert study.config_hash(c_config) == c_hash
+
+
+def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
+  pytest.importorskip("mujoco_warp")
+  base = study.load_config(_write(tmp_path), overrides=["backend=warp"])
+  config = study.load_config(_write(tmp_path, SMALL.replace("[material]", "[warp]\ntolerance = 1e-4\niterations = 100\n\n[material]")),
+                             overrides=["backend=warp"])
+  assert config.warp == study.WarpSolverSettings(tolerance=1e-4, iterations=100)
+  assert study.config_hash(config) != study.config_hash(base)
+  assert study.config_hash(dataclasses.replace(config, warp=study.WarpSolverSettings())) == study.config_hash(base)
+  # MuJoCo C ignores the table, so it leaves a C study's hash alone
+  c_hash = study.config_hash(dataclasses.replace(base, backend=study.Backend.MUJOCO))
+  assert study.config_hash(dataclasses.replace(config, backend=study.Backend.MUJOCO)) == c_hash
+
+  from mjdefgrasp import api
+
+  seen = {}
+
+  def evaluate_stub(source, *, out, **kwargs):
+    seen.update(kwargs)
+    raise RuntimeError("stop after the call")
+
+  monkeypatch.setattr(api, "evaluate", evaluate_stub)
+  layout = study.StudyLayout(tmp_path / "root")
+  unit = study.units(config)[0]
+  for backend, expected in [(study.Backend.WARP, {"warp_tolerance": 1e-4, "warp_iterations": 100}), (study.Backend.MUJOCO, {})]:
+    seen.clear()
+    task = study._task(dataclasses.replace(config, backend=backend), layout, unit, jobs=1, progress=False)
+    with pytest.raises(RuntimeError, match="stop after the call"):
+      study.run_unit(task)
+    assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
 
 
 @pytest.mark.parametrize("units, grasps, cores", [(36, 50, 16), (4, 1, 2), (4, 2, 2), (3, 1, 16), (1, 1, 1), (10, 3, 64)])

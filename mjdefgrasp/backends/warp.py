@@ -98,11 +98,11 @@ class SolverMethod(str, enum.Enum):
   NEWTON = "newton"
 
   @classmethod
-  def parse(cls, name: SolverMethod | str) -> SolverMethod:
+  def parse(cls, name: SolverMethod | str, *, option: str = "--warp-solver") -> SolverMethod:
     try:
       return cls(name)
     except ValueError:
-      raise InputError(f"--warp-solver must be one of {[m.value for m in cls]}, got {name!r}") from None
+      raise InputError(f"{option} must be one of {[m.value for m in cls]}, got {name!r}") from None
 
 
 _MJ_SOLVER = {SolverMethod.CG: mujoco.mjtSolver.mjSOL_CG, SolverMethod.NEWTON: mujoco.mjtSolver.mjSOL_NEWTON}

@@ -43,7 +43,8 @@ import numpy as np
 import pandas as pd
 
 from mjdefgrasp.dataset import defgraspsim
-from mjdefgrasp.dataset.store import atomic_write, unit_name
+from mjdefgrasp._files import atomic_write
+from mjdefgrasp.dataset.store import unit_name
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
 from mjdefgrasp.protocol.config import ProtocolConfig
@@ -75,6 +76,33 @@ class Backend(enum.Enum):
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class WarpSolverSettings:
+  """The Warp backend's constraint solve, the study file's ``[warp]`` table (used only when
+  backend = warp). Each None keeps the scene's setting, as MuJoCo C runs it.
+
+  Attributes:
+    tolerance: constraint-solver tolerance [-] (scene: 1e-6).
+    iterations: solver iteration cap [-] (scene: 1,000). A batch iterates until its slowest
+      world stops, so the cap bounds every step's cost.
+    solver: "cg" or "newton" (scene: CG).
+  """
+
+  tolerance: float | None = None
+  iterations: int | None = None
+  solver: str | None = None
+
+  def __post_init__(self):
+    from mjdefgrasp.api import check_warp_options
+
+    object.__setattr__(self, "solver", check_warp_options(self.tolerance, self.iterations, self.solver, prefix="warp."))
+
+  def evaluate_options(self) -> dict:
+    """The settings given, as ``evaluate``'s keyword arguments."""
+    given = {"warp_tolerance": self.tolerance, "warp_iterations": self.iterations, "warp_solver": self.solver}
+    return {key: value for key, value in given.items() if value is not None}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ObjectSpec:
   """source: primitive name or mesh path; scale: mesh file units to metres."""
 
@@ -100,6 +128,7 @@ class StudyConfig:
     tests: test names (pickup, reorient, linear, angular).
     seed: grasp-sampler seed.
     backend: simulation engine.
+    warp: the Warp backend's solver settings (backend = warp only).
     protocol: the grasp protocol, with any overrides applied.
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
@@ -120,6 +149,7 @@ class StudyConfig:
   tests: tuple[str, ...] = ("pickup",)
   seed: int = 0
   backend: Backend = Backend.MUJOCO
+  warp: WarpSolverSettings = WarpSolverSettings()
   protocol: ProtocolConfig = ProtocolConfig()
   dynamic: DynamicConfig = DynamicConfig()
   out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
@@ -173,8 +203,8 @@ def units(config: StudyConfig) -> list[Unit]:
 # -- configuration --------------------------------------------------------------------------
 
 _TOP_KEYS = frozenset({
-  "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "protocol", "dynamic", "out", "jobs", "gpus",
-  "units_per_gpu",
+  "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "warp", "protocol", "dynamic", "out", "jobs",
+  "gpus", "units_per_gpu",
 })
 
 
@@ -266,6 +296,10 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     backend = Backend(str(data.get("backend", "mujoco")).lower())
   except ValueError:
     raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
+  warp_table = data.get("warp", {})
+  if not isinstance(warp_table, dict):
+    raise InputError(f"{source}: warp is a table of settings (tolerance, iterations, solver), got {warp_table!r}")
+  warp = _replace(WarpSolverSettings(), dict(warp_table), where="warp.", source=source)
   protocol = protocol_from_dict(dict(data.get("protocol", {})), source=source)
   dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
@@ -286,6 +320,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     tests=tests,
     seed=count("seed", 0),
     backend=backend,
+    warp=warp,
     protocol=protocol,
     dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
@@ -336,6 +371,9 @@ def _replace(obj, overrides: dict, *, where: str, source: str):
 
 def _coerce(value, hint, *, name: str, source: str):
   bad = InputError(f"{source}: {name} cannot be {value!r}")
+  options = typing.get_args(hint)
+  if type(None) in options and len(options) == 2:  # X | None: TOML has no null, so the value is an X
+    hint = next(option for option in options if option is not type(None))
   if isinstance(hint, type) and issubclass(hint, enum.Enum):
     try:
       return hint(value)
@@ -375,6 +413,8 @@ def config_hash(config: StudyConfig) -> str:
     from mjdefgrasp.backends import warp as warp_backend
 
     plain["warp_settings"] = warp_backend.hashed_settings()
+    if config.warp.evaluate_options():  # only when given, so earlier studies' hashes still resume
+      plain["warp"] = dataclasses.asdict(config.warp)
   return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
 
 
@@ -554,6 +594,7 @@ class UnitTask:
   protocol: ProtocolConfig
   dynamic: DynamicConfig
   work_dir: str
+  warp: WarpSolverSettings = WarpSolverSettings()
   jobs: int
   progress: bool
 
@@ -584,6 +625,8 @@ def run_unit(task: UnitTask) -> UnitOutput:
     work = pathlib.Path(scratch.name)
   try:
     kwargs = {"backend": task.backend.value} if task.backend is not Backend.MUJOCO else {}
+    if task.backend is Backend.WARP:
+      kwargs.update(task.warp.evaluate_options())
     if "dynamic" in inspect.signature(evaluate).parameters:
       kwargs["dynamic"] = task.dynamic
     table = evaluate(
@@ -704,6 +747,7 @@ def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, pr
     tests=config.tests,
     seed=config.seed,
     backend=config.backend,
+    warp=config.warp,
     protocol=config.protocol,
     dynamic=config.dynamic,
     work_dir=str(layout.work_dir(unit)),
@@ -935,13 +979,20 @@ def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit],
   return CostEstimate(core_seconds=float(sum(per_unit.values())), per_unit=per_unit, source=source)
 
 
+def _warp_label(warp: WarpSolverSettings) -> str:
+  given = [f"{key} {getattr(warp, key):g}" if key == "tolerance" else f"{key} {getattr(warp, key)}"
+           for key in ("tolerance", "iterations", "solver") if getattr(warp, key) is not None]
+  return f" ({', '.join(given)})" if given else " (the scene's solver settings)"
+
+
 def describe_plan(config: StudyConfig, layout: StudyLayout, study_units: list[Unit], done: set[str], sizes) -> str:
   pending = [u for u in study_units if u.name not in done]
   cost = estimate_cost(config, layout, pending, sizes)
   cores = config.jobs or os.cpu_count() or 1
   lines = [
     f"study {layout.root}: {len(config.objects)} objects × {len(config.moduli)} moduli = {len(study_units)} units, "
-    f"{grasps_per_unit(config)} grasps each, tests {', '.join(config.tests)}, backend {config.backend.value}",
+    f"{grasps_per_unit(config)} grasps each, tests {', '.join(config.tests)}, backend {config.backend.value}"
+    + (_warp_label(config.warp) if config.backend is Backend.WARP else ""),
     f"{'unit':<28} {'elements':>8} {'status':<9} {'est. core-s':>11}",
   ]
   for unit in study_units:

@@ -23,8 +23,8 @@ import re
 import numpy as np
 import pandas as pd
 
-from mjdefgrasp.dataset import schema
 from mjdefgrasp._files import atomic_write
+from mjdefgrasp.dataset import schema
 from mjdefgrasp.dataset.store import number_text
 from mjdefgrasp.errors import InputError
 

@@ -42,8 +42,8 @@ import urllib.parse
 import numpy as np
 import pandas as pd
 
-from mjdefgrasp.dataset import defgraspsim
 from mjdefgrasp._files import atomic_write
+from mjdefgrasp.dataset import defgraspsim
 from mjdefgrasp.dataset.store import unit_name
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
@@ -591,10 +591,10 @@ class UnitTask:
   tests: tuple[str, ...]
   seed: int
   backend: Backend
+  warp: WarpSolverSettings
   protocol: ProtocolConfig
   dynamic: DynamicConfig
   work_dir: str
-  warp: WarpSolverSettings = WarpSolverSettings()
   jobs: int
   progress: bool
 

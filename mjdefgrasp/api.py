@@ -397,36 +397,49 @@ def _evaluate_on_warp(
   n_elements, *, tolerance: float | None, iterations: int | None, solver: str | None,
 ) -> None:
   """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp, then each
-  dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.run_battery_batch)."""
+  dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.battery_steps). The
+  (object, E) batteries of the call run side by side (warp.run_concurrently): one battery's
+  batches of 50 to a few hundred worlds leave a large card mostly idle. Each unit's grasps are
+  saved as its battery ends, so a killed run keeps the units that finished."""
   from mjdefgrasp.backends import warp as warp_backend
   from mjdefgrasp.backends import warp_dynamic
 
   device = warp_backend.resolve_device(device)
+  units = list(dict.fromkeys(u for u, _ in tasks))
+  ids = {unit: [i for u, i in tasks if u == unit] for unit in units}
+  prepared = {unit: warp_backend.prepare(scenes[unit], protocol) for unit in units}
+  batteries = [
+    warp_dynamic.battery_steps(
+      prepared[unit], grasp_set.poses[ids[unit]], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
+      device=device, tolerance=tolerance, iterations=iterations, solver=solver,
+      progress=progress and len(units) == 1,  # the batches' bars of concurrent units would interleave
+    )
+    for unit in units
+  ]
   with _progress(total, total - len(tasks), progress, f"{obj_name} grasps (warp, {device})") as bar:
-    for unit in dict.fromkeys(u for u, _ in tasks):
-      ids = [i for u, i in tasks if u == unit]
-      prepared = warp_backend.prepare(scenes[unit], protocol)
-      results, runs, _ = warp_dynamic.run_battery_batch(
-        prepared, grasp_set.poses[ids], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-        device=device, tolerance=tolerance, iterations=iterations, solver=solver, progress=progress,
-      )
-      for k, (grasp_id, result) in enumerate(zip(ids, results)):
+
+    def save(k: int, battery) -> None:
+      unit = units[k]
+      results, runs, _ = battery
+      for j, (grasp_id, result) in enumerate(zip(ids[unit], results)):
         if Test.PICKUP not in tests:
           for name in _PICKUP_METRICS:
             setattr(result, name, np.nan)
           for name in _PICKUP_ARRAYS:
             result.arrays.pop(name, None)
         dynamic_tests = [t for t in tests if t in _DYNAMIC]
-        directions = {t: runs[(k, t.value)] for t in dynamic_tests if (k, t.value) in runs}
+        directions = {t: runs[(j, t.value)] for t in dynamic_tests if (j, t.value) in runs}
         columns, arrays = _dynamic_outcome(
-          tests, {t: (k, t.value) in runs for t in dynamic_tests}, directions, n_nodes, n_elements,
+          tests, {t: (j, t.value) in runs for t in dynamic_tests}, directions, n_nodes, n_elements,
         )
         row = _row(
-          obj_name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, prepared.grasp.target_force,
-          prepared.grasp.mass, columns, directions,
+          obj_name, by_unit[unit], grasp_id, grasp_set.poses[grasp_id], result, prepared[unit].grasp.target_force,
+          prepared[unit].grasp.mass, columns, directions,
         )
         store.save_grasp(unit, grasp_id, row, {**_arrays(result), **arrays})
         bar.update()
+
+    warp_backend.run_concurrently(batteries, device=device, on_done=save)
 
 
 class _Executor:

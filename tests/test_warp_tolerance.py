@@ -25,7 +25,7 @@ def seen(monkeypatch):
     options_seen.update(options, nworld=len(poses))
     raise _Stop
 
-  monkeypatch.setattr(warp_dynamic, "run_battery_batch", battery)
+  monkeypatch.setattr(warp_dynamic, "battery_steps", battery)
   return options_seen
 
 

@@ -12,7 +12,9 @@ Measures, in one run:
     Warp backend (warp_dynamic.run_battery_batch: the pickup batch, the reorientation-fork batch,
     and each dynamic test's grasps × 16 directions as one batch), per batch, and from it
     DefGraspSim's study (34 objects × 50 grasps × 4 moduli × 4 tests) in GPU-hours;
-  * whether 50 grasps × 16 directions of the ~2,000-node object fit in GPU memory.
+  * whether 50 grasps × 16 directions of the ~2,000-node object fit in GPU memory;
+  * with --concurrent K, the wall time of K such batteries at once (warp.run_concurrently: one
+    CUDA stream each; the box at the paper's moduli in turn), and the study at that rate.
 
 Usage: python tools/bench_warp.py [--json out.json] [--quick]
 """
@@ -61,7 +63,7 @@ except ImportError as missing:
 from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
-from mjdefgrasp.material import Material  # noqa: E402
+from mjdefgrasp.material import PAPER_MODULI, Material  # noqa: E402
 from mjdefgrasp.mesh import io  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
@@ -69,11 +71,12 @@ from mjdefgrasp.scene.build import build_scene  # noqa: E402
 from mjdefgrasp.tetra.tetmesh import structured_box  # noqa: E402
 
 
-def box_scene(counts: tuple[int, int, int], folder: pathlib.Path):
+def box_scene(counts: tuple[int, int, int], folder: pathlib.Path, young: float = 2e5):
   mesh = structured_box(PRISM, counts)
+  folder.mkdir(parents=True, exist_ok=True)
   path = folder / f"box_{mesh.num_nodes}.msh"
   io.save_tetmesh(mesh, path)
-  return build_scene(load_object(path), Material(young=2e5))
+  return build_scene(load_object(path), Material(young=young))
 
 
 def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -202,6 +205,44 @@ def bench_warp_steps(
   raise RuntimeError("buffers still overflow")
 
 
+def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tolerance, iterations, solver,
+                         device: str, label: str, units: int) -> dict:
+  """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
+  repeated modulus is another unit to the card); their wall time and the study at that rate."""
+  prepared = []
+  for k in range(count):
+    scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)])
+    prepared.append(warp_backend.prepare(scene, ProtocolConfig()))
+  started = time.perf_counter()
+  ends = []
+
+  def batch_ended(k: int, batch: str, report) -> None:
+    ends.append(dict(unit=k, batch=batch, nworld=report.nworld, steps=report.steps, at_s=time.perf_counter() - started))
+    print(f"    unit {k}: ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps"
+          f" ({ends[-1]['at_s']:.1f} s into the run)", flush=True)
+
+  loops = [
+    warp_dynamic.battery_steps(
+      unit, poses, ProtocolConfig(), device=device, iterations=iterations, tolerance=tolerance, solver=solver,
+      on_batch=lambda batch, report, k=k: batch_ended(k, batch, report),
+    )
+    for k, unit in enumerate(prepared)
+  ]
+  values = warp_backend.run_concurrently(loops, device=device)
+  wall = time.perf_counter() - started
+  statuses = {}
+  for results, _, _ in values:
+    for r in results:
+      statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
+  peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
+  hours = units * wall / count / 3600.0
+  print(f"  {count} batteries of {len(poses)} grasps at once, Warp solver tolerance {label}: {wall:.1f} s wall,"
+        f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB;"
+        f" DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})")
+  return dict(batteries=count, grasps=len(poses), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
+              statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--json", type=pathlib.Path, help="write the figures here")
@@ -223,6 +264,8 @@ def main() -> None:
   parser.add_argument("--solver", type=solver_arg, nargs="+", default=[None],
                       help="Warp constraint solver(s) (cg, newton) of the step and battery runs, each with each tolerance"
                            " and cap; 'scene' = the scene's (default, CG)")
+  parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
+                      help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.device == "cuda" and not warp_backend.cuda_available():
@@ -347,6 +390,11 @@ def main() -> None:
         entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
         print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
       print()
+      for count in args.concurrent:
+        entry.setdefault("concurrent", []).append(
+          concurrent_batteries(counts, count, poses, folder, tolerance=tolerance, iterations=iterations, solver=solver,
+                               device=args.device, label=tol, units=units)
+        )
     out["objects"][name] = entry
   if args.json:
     args.json.write_text(json.dumps(out, indent=2, default=float))

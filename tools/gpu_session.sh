@@ -21,6 +21,8 @@
 #   bash tools/gpu_session.sh paritynewton   # parity as above at tolerance 1e-4 with the Newton solver
 #   bash tools/gpu_session.sh ccd            # the box-vs-tetrahedron contact behind the CPU-device divergence, on CUDA
 #                                            # (CCD_LIMIT=S, default 300)
+#   bash tools/gpu_session.sh concurrent     # the battery (tolerance 1e-4, cap $BATTERY_ITERATIONS, default 100), then
+#                                            # $CONCURRENT (default 4) batteries at once, one CUDA stream each
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -40,7 +42,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -99,6 +101,10 @@ for stage in "$@"; do
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
+    # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
+    concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
+                  --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \
+                  --c-seconds 1 --json "$OUT/concurrent.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

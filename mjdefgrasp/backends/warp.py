@@ -12,6 +12,10 @@ run in chunks (captured as one CUDA graph on CUDA); the host looks at the batch 
 chunks (all worlds finished? a buffer overflowed?) and at the end, where the metrics and features
 are computed from node positions captured on the device at each world's phase boundaries.
 
+Each host loop is a generator that yields once a chunk is launched, before it reads the batch
+back (`pickup_batch_steps`); `drive` runs one to its end, and `run_concurrently` interleaves
+several, each on its own CUDA stream, so the card steps their chunks side by side.
+
 Every world runs until the last one finishes: a world that finished keeps being stepped (its
 results were captured when it finished) — the cost of one batch.
 
@@ -24,11 +28,13 @@ at which the constraint solver stopped at `iterations`).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import enum
 import math
 import time as wallclock
+from collections.abc import Callable, Generator, Sequence
 
 import mujoco
 import numpy as np
@@ -400,6 +406,36 @@ def simulate_pickup_batch(
   hold_time: the pickup hold [s] (None: the protocol's). progress: show a bar of finished worlds
   with this description (None: no bar).
   """
+  return drive(
+    pickup_batch_steps(
+      scene, poses_mesh, protocol, device=device, sizes=sizes, chunk_steps=chunk_steps, capture_graph=capture_graph,
+      iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
+      capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, progress=progress,
+    ),
+    device=device,
+  )
+
+
+def pickup_batch_steps(
+  scene: Scene | WarpGraspModel,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  device: str = "cuda",
+  sizes: BufferSizes | None = None,
+  chunk_steps: int = 200,
+  capture_graph: bool | None = None,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+  solver: SolverMethod | str | None = None,
+  fork_delay: float | None = None,
+  capture_squeezed: bool = False,
+  resume: Resume | None = None,
+  hold_time: float | None = None,
+  progress: str | None = None,
+) -> Generator[None, None, BatchOutcome]:
+  """simulate_pickup_batch (same arguments) as a host loop for `drive` or `run_concurrently`: it
+  yields after launching each chunk and returns the BatchOutcome."""
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
     raise InputError(f"grasp poses must be an (N, 7) array of finite numbers, got shape {poses.shape}")
@@ -417,14 +453,13 @@ def simulate_pickup_batch(
     advance(bar, 0)
     overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
     if not overflow:
-      with wp.ScopedDevice(device):
-        batch = _Batch(
-          wgm, poses, sizes, iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
-          capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
-        )
-        overflow = batch.run(
-          chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
-        )
+      batch = _Batch(
+        wgm, poses, sizes, iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
+        capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
+      )
+      overflow = yield from batch.run(
+        chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+      )
       if not overflow & BUFFER_OVERFLOWS:
         break
       nnz = batch.d.njmax_nnz
@@ -517,6 +552,50 @@ def advance(bar, finished: int) -> None:
   if bar is not None and finished != bar.n:
     bar.n = finished
     bar.refresh()
+
+
+def drive(steps: Generator[None, None, object], *, device: str):
+  """Runs a host loop (a generator of this module or warp_dynamic) to its end on `device`; returns
+  its value."""
+  with wp.ScopedDevice(resolve_device(device)):
+    while True:
+      try:
+        next(steps)
+      except StopIteration as done:
+        return done.value
+
+
+def run_concurrently(
+  loops: Sequence[Generator[None, None, object]], *, device: str,
+  on_done: Callable[[int, object], None] | None = None,
+) -> list:
+  """Runs several host loops interleaved and returns their values, in order.
+
+  Each loop in turn runs to its next yield (it has just launched a chunk) and hands on, so one
+  loop's host checks and setup overlap the others' chunks on the device. On CUDA each loop has its
+  own stream, entered around each of its turns (no stream scope spans a yield), so kernels of
+  different loops may run side by side; their host reads go through the legacy default stream,
+  which waits for every stream, so a round of turns ends once all its chunks have. On Warp's CPU
+  device the loops simply alternate. on_done(k, value) is called as loop k ends, so a caller can
+  save what finished; an exception in any loop ends them all.
+  """
+  device = resolve_device(device)
+  streams = [wp.Stream(device) if device == "cuda" else None for _ in loops]
+  values: list = [None] * len(loops)
+  running = list(range(len(loops)))
+  with wp.ScopedDevice(device):
+    while running:
+      for k in list(running):
+        with wp.ScopedStream(streams[k]) if streams[k] is not None else contextlib.nullcontext():
+          try:
+            next(loops[k])
+            continue
+          except StopIteration as done:
+            values[k] = done.value
+        running.remove(k)
+        if on_done is not None:
+          on_done(k, values[k])
+  return values
 
 
 def _seed_overflow(seed: mujoco.MjData, sizes: BufferSizes) -> int:
@@ -926,8 +1005,9 @@ class _Batch:
       self._step(check=(k + 1) % CHECK_EVERY == 0)
 
   # -- host loop ------------------------------------------------------------------------------
-  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> int:
-    """Runs until every world finished; returns the OR of all worlds' overflow bits.
+  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> Generator[None, None, int]:
+    """Runs until every world finished; returns the OR of all worlds' overflow bits. Yields after
+    launching each chunk, before reading the batch back (current Warp device and stream).
 
     bar: a tqdm bar of finished worlds, advanced at each chunk boundary (None: none).
     """
@@ -951,6 +1031,7 @@ class _Batch:
       else:
         self._chunk(chunk_steps)
       self.steps += chunk_steps
+      yield
       overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
       if overflow & BUFFER_OVERFLOWS:
         return overflow

@@ -29,7 +29,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time as wallclock
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 
 import mujoco
 import numpy as np
@@ -294,7 +294,9 @@ class _DirectionBatch:
       )
     wp.launch(kernels.tick_kernel, dim=1, inputs=[self.step_counter])
 
-  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> int:
+  def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> Generator[None, None, int]:
+    """Runs until every world is done or the trajectory ends; returns the OR of the worlds'
+    overflow bits. Yields after launching each chunk, as warp._Batch.run."""
     mjw.forward(self.m, self.d)
     graph = None
     while self.steps < self.max_steps:
@@ -311,6 +313,7 @@ class _DirectionBatch:
         for _ in range(chunk):
           self._step()
       self.steps += chunk
+      yield
       overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
       if overflow & warp_backend.BUFFER_OVERFLOWS:
         return overflow
@@ -350,6 +353,36 @@ def run_direction_batch(
   small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
   worlds with this description (None: no bar).
   """
+  return warp_backend.drive(
+    direction_batch_steps(
+      scene, forks, test, protocol, dynamic=dynamic, device=device, directions=directions, sizes=sizes,
+      chunk_steps=chunk_steps, capture_graph=capture_graph, iterations=iterations, tolerance=tolerance, solver=solver,
+      device_states=device_states, sources=sources, progress=progress,
+    ),
+    device=device,
+  )
+
+
+def direction_batch_steps(
+  scene: Scene | warp_backend.WarpGraspModel,
+  forks: list[Fork],
+  test: DynamicTest,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  directions: np.ndarray | None = None,
+  sizes: warp_backend.BufferSizes | None = None,
+  chunk_steps: int = 50,
+  capture_graph: bool | None = None,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
+  device_states: warp_backend.DeviceStates | None = None,
+  sources: np.ndarray | None = None,
+  progress: str | None = None,
+) -> Generator[None, None, tuple[list[dict[int, DirectionResult]], DirectionBatchReport]]:
+  """run_direction_batch (same arguments) as a host loop for warp.drive or warp.run_concurrently."""
   if not forks:
     raise InputError("run_direction_batch needs at least one fork")
   directions = np.arange(len(DIRECTIONS)) if directions is None else np.asarray(directions, dtype=int)
@@ -370,14 +403,13 @@ def run_direction_batch(
   bar = warp_backend.progress_bar(progress, len(forks) * len(directions))
   for _ in range(warp_backend.MAX_RERUNS + 1):
     warp_backend.advance(bar, 0)
-    with wp.ScopedDevice(device):
-      batch = _DirectionBatch(
-        wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance, solver=solver,
-        device_states=device_states, sources=sources,
-      )
-      overflow = batch.run(
-        chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
-      )
+    batch = _DirectionBatch(
+      wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance, solver=solver,
+      device_states=device_states, sources=sources,
+    )
+    overflow = yield from batch.run(
+      chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+    )
     if not overflow & warp_backend.BUFFER_OVERFLOWS:
       break
     reruns.append(int(overflow))
@@ -456,6 +488,30 @@ def reorient_forks(
   pose (None where the pickup failed, the raised squeeze did not converge or the object dropped)
   with their device states, and the batch's report (None when no grasp was OK).
   """
+  return warp_backend.drive(
+    reorient_fork_steps(
+      wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
+      iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
+    ),
+    device=device,
+  )
+
+
+def reorient_fork_steps(
+  wgm: warp_backend.WarpGraspModel,
+  outcome: warp_backend.BatchOutcome,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig,
+  *,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  chunk_steps: int = 50,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
+  progress: bool = False,
+) -> Generator[None, None, tuple[ForkSet, warp_backend.BatchReport | None]]:
+  """reorient_forks (same arguments) as a host loop for warp.drive or warp.run_concurrently."""
   if outcome.squeezed is None:
     raise InputError("reorient_forks needs the pickup batch's squeezed states (capture_squeezed=True)")
   gm, sq = wgm.grasp, outcome.squeezed
@@ -477,7 +533,7 @@ def reorient_forks(
   resume = warp_backend.Resume(
     squeezed=sq, worlds=worlds, target_force=f_slip, previous_target=np.full(len(worlds), gm.target_force),
   )
-  raised = warp_backend.simulate_pickup_batch(
+  raised = yield from warp_backend.pickup_batch_steps(
     wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
     iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=dynamic.fork_delay, resume=resume,
     hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None,
@@ -521,6 +577,37 @@ def run_battery_batch(
   on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
   mid-battery (a benchmark under a time limit) still has the batches that finished.
   """
+  return warp_backend.drive(
+    battery_steps(
+      scene, poses_mesh, protocol, tests=tests, dynamic=dynamic, device=device, directions=directions,
+      chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
+      on_batch=on_batch,
+    ),
+    device=device,
+  )
+
+
+def battery_steps(
+  scene: Scene | warp_backend.WarpGraspModel,
+  poses_mesh: np.ndarray,
+  protocol: ProtocolConfig = ProtocolConfig(),
+  *,
+  tests: set[str] | frozenset[str] = TESTS,
+  dynamic: DynamicConfig = DynamicConfig(),
+  device: str = "cuda",
+  directions: np.ndarray | None = None,
+  chunk_steps: int = 50,
+  iterations: int | None = None,
+  tolerance: float | None = None,
+  solver: warp_backend.SolverMethod | str | None = None,
+  progress: bool = False,
+  on_batch: Callable[[str, object], None] | None = None,
+) -> Generator[
+  None, None,
+  tuple[list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]],
+]:
+  """run_battery_batch (same arguments) as a host loop for warp.drive or warp.run_concurrently:
+  several (object, E) batteries run interleaved, each batch yielding after each chunk it launches."""
   report_batch = on_batch or (lambda name, report: None)
   tests = frozenset(tests)
   if not tests or not tests <= TESTS:
@@ -531,7 +618,7 @@ def run_battery_batch(
   device = warp_backend.resolve_device(device)
   wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
   acceleration = [t for t in dynamic_tests if t != "reorient"]
-  outcome = warp_backend.simulate_pickup_batch(
+  outcome = yield from warp_backend.pickup_batch_steps(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
     solver=solver, fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
     progress="squeeze + pickup" if progress else None,
@@ -541,7 +628,7 @@ def run_battery_batch(
   report_batch("pickup", outcome.report)
   forks: dict[str, ForkSet] = {t: ForkSet.of(outcome) for t in acceleration}
   if "reorient" in tests:
-    forks["reorient"], report = reorient_forks(
+    forks["reorient"], report = yield from reorient_fork_steps(
       wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
       iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
     )
@@ -556,7 +643,7 @@ def run_battery_batch(
     if not grasps:
       continue
     # seeded on the device from the fork states the batch left there (state forking)
-    per_grasp, reports[name] = run_direction_batch(
+    per_grasp, reports[name] = yield from direction_batch_steps(
       wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,

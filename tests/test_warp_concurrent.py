@@ -1,0 +1,92 @@
+"""Several (object, E) batteries at once (warp.run_concurrently): interleaved host loops give each
+battery exactly what it gets alone. On Warp's CPU device the loops alternate at each chunk; on
+CUDA each also runs on its own stream (measured by `bash tools/gpu_session.sh concurrent`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjdefgrasp.material import Material
+from mjdefgrasp.protocol.dynamic import DynamicConfig
+from mjdefgrasp.scene.build import build_scene
+
+pytest.importorskip("mujoco_warp")
+
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_dynamic  # noqa: E402
+
+from test_backend_warp import CONTINUOUS, CPU_ITERATIONS, FEATURES, POSES, PROTOCOL, box_object  # noqa: E402
+
+MODULI = (2e5, 2e6)  # [Pa]: two units whose results differ, so a mix-up between them shows
+OPTIONS = dict(
+  tests={"pickup", "linear"}, dynamic=DynamicConfig(fork_delay=0.03),  # the short protocol holds 0.05 s
+  device="cpu", iterations=CPU_ITERATIONS, directions=np.array([0]),
+)
+
+
+@pytest.fixture(scope="module")
+def units(tmp_path_factory):
+  obj = box_object(tmp_path_factory.mktemp("box"))
+  return [warp_backend.prepare(build_scene(obj, Material(young=e)), PROTOCOL) for e in MODULI]
+
+
+def _same(a: float, b: float) -> bool:
+  return (np.isnan(a) and np.isnan(b)) or a == b
+
+
+def test_concurrent_batteries_match_each_battery_alone(units):
+  alone = [warp_dynamic.run_battery_batch(unit, POSES[:1], PROTOCOL, **OPTIONS) for unit in units]
+  ended, finished = [], []
+  loops = [
+    warp_dynamic.battery_steps(unit, POSES[:1], PROTOCOL, on_batch=lambda name, _, k=k: ended.append((k, name)), **OPTIONS)
+    for k, unit in enumerate(units)
+  ]
+  together = warp_backend.run_concurrently(loops, device="cpu", on_done=lambda k, _: finished.append(k))
+
+  assert sorted(finished) == [0, 1]
+  # interleaved, not one after the other: the second unit's pickup ended before the first unit's battery did
+  assert ended.index((1, "pickup")) < ended.index((0, "linear")), ended
+  for (results_a, runs_a, reports_a), (results_b, runs_b, reports_b) in zip(alone, together):
+    assert [r.status for r in results_a] == [r.status for r in results_b]
+    for a, b in zip(results_a, results_b):
+      for name in CONTINUOUS:
+        assert _same(getattr(a, name), getattr(b, name)), name
+      for name in FEATURES:
+        assert _same(a.features[name], b.features[name]), name
+      np.testing.assert_array_equal(a.arrays["positions_at_force"], b.arrays["positions_at_force"])
+    assert runs_a.keys() == runs_b.keys() and runs_a
+    for key in runs_a:
+      for direction, run in runs_a[key].items():
+        assert _same(run.failure_acceleration, runs_b[key][direction].failure_acceleration)
+    assert {name: r.steps for name, r in reports_a.items()} == {name: r.steps for name, r in reports_b.items()}
+  # the units differ, so the comparison above tells them apart
+  assert alone[0][0][0].deformation_max != alone[1][0][0].deformation_max
+
+
+def test_a_failing_battery_stops_the_others(units):
+  def broken():
+    yield
+    raise RuntimeError("this battery broke")
+
+  finished = []
+  with pytest.raises(RuntimeError, match="this battery broke"):
+    warp_backend.run_concurrently(
+      [broken(), warp_dynamic.battery_steps(units[0], POSES[:1], PROTOCOL, **OPTIONS)], device="cpu",
+      on_done=lambda k, _: finished.append(k),
+    )
+  assert finished == []
+
+
+def test_evaluate_runs_its_moduli_side_by_side_and_files_each_under_its_own(tmp_path):
+  from mjdefgrasp.api import evaluate
+  from mjdefgrasp.grasps.pose import GraspSet
+
+  box_object(tmp_path)  # writes box.msh
+  table = evaluate(
+    tmp_path / "box.msh", young=list(MODULI), grasps=GraspSet(poses=POSES[:1]), tests="pickup", protocol=PROTOCOL,
+    backend="warp", device="cpu", warp_iterations=CPU_ITERATIONS, out=tmp_path / "run", progress=False,
+  ).set_index("young")
+  assert sorted(table.index) == sorted(MODULI) and (table.status == "ok").all()
+  # each unit's rows are its own: the same squeeze deforms the softer box more (a swap reverses it)
+  assert table.loc[MODULI[0], "deformation_max"] > 2 * table.loc[MODULI[1], "deformation_max"]

@@ -577,7 +577,8 @@ def run_concurrently(
   different loops may run side by side; their host reads go through the legacy default stream,
   which waits for every stream, so a round of turns ends once all its chunks have. On Warp's CPU
   device the loops simply alternate. on_done(k, value) is called as loop k ends, so a caller can
-  save what finished; an exception in any loop ends them all.
+  save what finished; an exception in any loop ends them all. A batch report's wall time and
+  peak memory then count the whole card's, shared with the other loops.
   """
   device = resolve_device(device)
   streams = [wp.Stream(device) if device == "cuda" else None for _ in loops]

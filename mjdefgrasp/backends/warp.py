@@ -32,6 +32,8 @@ import contextlib
 import copy
 import dataclasses
 import enum
+import functools
+import inspect
 import math
 import time as wallclock
 from collections.abc import Callable, Generator, Sequence
@@ -358,6 +360,67 @@ class BatchOutcome:
   squeezed: Squeezed | None = None
 
 
+def drive(steps: Generator[None, None, object], *, device: str):
+  """Runs a host loop (a generator of this module or warp_dynamic) to its end on `device`; returns
+  its value."""
+  with wp.ScopedDevice(resolve_device(device)):
+    while True:
+      try:
+        next(steps)
+      except StopIteration as done:
+        return done.value
+
+
+def driven(steps_function: Callable[..., Generator[None, None, object]]) -> Callable:
+  """The function that runs the host loop `steps_function` makes to its end and returns its value
+  (same arguments; device defaults to "cuda" in both)."""
+
+  @functools.wraps(steps_function)
+  def run(*args, device: str = "cuda", **kwargs):
+    return drive(steps_function(*args, device=device, **kwargs), device=device)
+
+  signature = inspect.signature(steps_function)
+  returns = str(signature.return_annotation)  # "Generator[None, None, T]" (postponed annotations)
+  prefix = "Generator[None, None, "
+  if returns.startswith(prefix):
+    run.__signature__ = signature.replace(return_annotation=returns[len(prefix) : -1].strip().rstrip(","))
+  return run
+
+
+def run_concurrently(
+  loops: Sequence[Generator[None, None, object]], *, device: str,
+  on_done: Callable[[int, object], None] | None = None,
+) -> list:
+  """Runs several host loops interleaved and returns their values, in order.
+
+  Each loop in turn runs to its next yield (it has just launched a chunk) and hands on, so one
+  loop's host checks and setup overlap the others' chunks on the device. On CUDA each loop has its
+  own stream, entered around each of its turns (no stream scope spans a yield), so kernels of
+  different loops may run side by side; their host reads go through the legacy default stream,
+  which waits for every stream, so a round of turns ends once all its chunks have. On Warp's CPU
+  device the loops simply alternate. on_done(k, value) is called as loop k ends, so a caller can
+  save what finished; an exception in any loop ends them all. A batch report's wall time and
+  peak memory then count the whole card's, shared with the other loops.
+  """
+  device = resolve_device(device)
+  streams = [wp.Stream(device) if device == "cuda" else None for _ in loops]
+  values: list = [None] * len(loops)
+  running = list(range(len(loops)))
+  with wp.ScopedDevice(device):
+    while running:
+      for k in list(running):
+        with wp.ScopedStream(streams[k]) if streams[k] is not None else contextlib.nullcontext():
+          try:
+            next(loops[k])
+            continue
+          except StopIteration as done:
+            values[k] = done.value
+        running.remove(k)
+        if on_done is not None:
+          on_done(k, values[k])
+  return values
+
+
 def run_pickup_batch(
   scene: Scene | WarpGraspModel,
   poses_mesh: np.ndarray,
@@ -370,50 +433,6 @@ def run_pickup_batch(
   The same PickupResult (statuses, metrics, features, arrays) as `mujoco_c.run_pickup` per pose.
   """
   return simulate_pickup_batch(scene, poses_mesh, protocol, device=device).results
-
-
-def simulate_pickup_batch(
-  scene: Scene | WarpGraspModel,
-  poses_mesh: np.ndarray,
-  protocol: ProtocolConfig = ProtocolConfig(),
-  *,
-  device: str = "cuda",
-  sizes: BufferSizes | None = None,
-  chunk_steps: int = 200,
-  capture_graph: bool | None = None,
-  iterations: int | None = None,
-  tolerance: float | None = None,
-  solver: SolverMethod | str | None = None,
-  fork_delay: float | None = None,
-  capture_squeezed: bool = False,
-  resume: Resume | None = None,
-  hold_time: float | None = None,
-  progress: str | None = None,
-) -> BatchOutcome:
-  """run_pickup_batch with its BatchReport; `sizes` overrides the derived buffer sizes.
-
-  chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run each
-  chunk as one CUDA graph (default: on CUDA); iterations: cap of the constraint solver and of the
-  discrete integrator's M+K solve on the Warp model (None: the scene's). Without CUDA graph
-  conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
-  or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
-  solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
-  solver: the Warp model's constraint solver, a SolverMethod (None: the scene's, CG).
-  fork_delay: also fork each world this long [s] after the platform reached its lowest point
-  (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
-  capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
-  resume: start from captured states instead (poses_mesh: each resumed world's grasp pose);
-  hold_time: the pickup hold [s] (None: the protocol's). progress: show a bar of finished worlds
-  with this description (None: no bar).
-  """
-  return drive(
-    pickup_batch_steps(
-      scene, poses_mesh, protocol, device=device, sizes=sizes, chunk_steps=chunk_steps, capture_graph=capture_graph,
-      iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
-      capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, progress=progress,
-    ),
-    device=device,
-  )
 
 
 def pickup_batch_steps(
@@ -434,8 +453,25 @@ def pickup_batch_steps(
   hold_time: float | None = None,
   progress: str | None = None,
 ) -> Generator[None, None, BatchOutcome]:
-  """simulate_pickup_batch (same arguments) as a host loop for `drive` or `run_concurrently`: it
-  yields after launching each chunk and returns the BatchOutcome."""
+  """Squeeze + pickup of every pose as worlds of one batch (run_pickup_batch), with its BatchReport;
+  `sizes` overrides the derived buffer sizes.
+
+  chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run each
+  chunk as one CUDA graph (default: on CUDA); iterations: cap of the constraint solver and of the
+  discrete integrator's M+K solve on the Warp model (None: the scene's). Without CUDA graph
+  conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
+  or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
+  solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
+  solver: the Warp model's constraint solver, a SolverMethod (None: the scene's, CG).
+  fork_delay: also fork each world this long [s] after the platform reached its lowest point
+  (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
+  capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
+  resume: start from captured states instead (poses_mesh: each resumed world's grasp pose);
+  hold_time: the pickup hold [s] (None: the protocol's). progress: show a bar of finished worlds
+  with this description (None: no bar).
+  As a generator (a host loop for `run_concurrently`) it yields after launching each chunk;
+  simulate_pickup_batch runs it to its end and returns the BatchOutcome.
+  """
   poses = np.asarray(poses_mesh, dtype=np.float64)
   if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0 or not np.all(np.isfinite(poses)):
     raise InputError(f"grasp poses must be an (N, 7) array of finite numbers, got shape {poses.shape}")
@@ -496,6 +532,9 @@ def pickup_batch_steps(
   return BatchOutcome(results=results, report=report, forks=forks, fork_states=fork_states, squeezed=squeezed)
 
 
+simulate_pickup_batch = driven(pickup_batch_steps)
+
+
 def _squeezed(host: dict, capacity: int) -> Squeezed:
   counts = host["sqz_count"]
   if np.any(counts > capacity):
@@ -552,51 +591,6 @@ def advance(bar, finished: int) -> None:
   if bar is not None and finished != bar.n:
     bar.n = finished
     bar.refresh()
-
-
-def drive(steps: Generator[None, None, object], *, device: str):
-  """Runs a host loop (a generator of this module or warp_dynamic) to its end on `device`; returns
-  its value."""
-  with wp.ScopedDevice(resolve_device(device)):
-    while True:
-      try:
-        next(steps)
-      except StopIteration as done:
-        return done.value
-
-
-def run_concurrently(
-  loops: Sequence[Generator[None, None, object]], *, device: str,
-  on_done: Callable[[int, object], None] | None = None,
-) -> list:
-  """Runs several host loops interleaved and returns their values, in order.
-
-  Each loop in turn runs to its next yield (it has just launched a chunk) and hands on, so one
-  loop's host checks and setup overlap the others' chunks on the device. On CUDA each loop has its
-  own stream, entered around each of its turns (no stream scope spans a yield), so kernels of
-  different loops may run side by side; their host reads go through the legacy default stream,
-  which waits for every stream, so a round of turns ends once all its chunks have. On Warp's CPU
-  device the loops simply alternate. on_done(k, value) is called as loop k ends, so a caller can
-  save what finished; an exception in any loop ends them all. A batch report's wall time and
-  peak memory then count the whole card's, shared with the other loops.
-  """
-  device = resolve_device(device)
-  streams = [wp.Stream(device) if device == "cuda" else None for _ in loops]
-  values: list = [None] * len(loops)
-  running = list(range(len(loops)))
-  with wp.ScopedDevice(device):
-    while running:
-      for k in list(running):
-        with wp.ScopedStream(streams[k]) if streams[k] is not None else contextlib.nullcontext():
-          try:
-            next(loops[k])
-            continue
-          except StopIteration as done:
-            values[k] = done.value
-        running.remove(k)
-        if on_done is not None:
-          on_done(k, values[k])
-  return values
 
 
 def _seed_overflow(seed: mujoco.MjData, sizes: BufferSizes) -> int:

@@ -324,45 +324,6 @@ class _DirectionBatch:
     return int(np.bitwise_or.reduce(self.d.overflow.numpy()))
 
 
-def run_direction_batch(
-  scene: Scene | warp_backend.WarpGraspModel,
-  forks: list[Fork],
-  test: DynamicTest,
-  protocol: ProtocolConfig = ProtocolConfig(),
-  *,
-  dynamic: DynamicConfig = DynamicConfig(),
-  device: str = "cuda",
-  directions: np.ndarray | None = None,
-  sizes: warp_backend.BufferSizes | None = None,
-  chunk_steps: int = 50,
-  capture_graph: bool | None = None,
-  iterations: int | None = None,
-  tolerance: float | None = None,
-  solver: warp_backend.SolverMethod | str | None = None,
-  device_states: warp_backend.DeviceStates | None = None,
-  sources: np.ndarray | None = None,
-  progress: str | None = None,
-) -> tuple[list[dict[int, DirectionResult]], DirectionBatchReport]:
-  """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
-
-  Returns, per fork, {direction: DirectionResult} (mujoco_c.run_direction's result per world),
-  and the batch report. directions: indices into DIRECTIONS (default: all 16); iterations,
-  tolerance, solver: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
-  device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
-  then seeded on the device (state forking, no host round trip) and `forks` supply only the
-  small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
-  worlds with this description (None: no bar).
-  """
-  return warp_backend.drive(
-    direction_batch_steps(
-      scene, forks, test, protocol, dynamic=dynamic, device=device, directions=directions, sizes=sizes,
-      chunk_steps=chunk_steps, capture_graph=capture_graph, iterations=iterations, tolerance=tolerance, solver=solver,
-      device_states=device_states, sources=sources, progress=progress,
-    ),
-    device=device,
-  )
-
-
 def direction_batch_steps(
   scene: Scene | warp_backend.WarpGraspModel,
   forks: list[Fork],
@@ -382,7 +343,17 @@ def direction_batch_steps(
   sources: np.ndarray | None = None,
   progress: str | None = None,
 ) -> Generator[None, None, tuple[list[dict[int, DirectionResult]], DirectionBatchReport]]:
-  """run_direction_batch (same arguments) as a host loop for warp.drive or warp.run_concurrently."""
+  """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
+
+  Returns, per fork, {direction: DirectionResult} (mujoco_c.run_direction's result per world),
+  and the batch report. directions: indices into DIRECTIONS (default: all 16); iterations,
+  tolerance, solver: as in warp.simulate_pickup_batch. device_states, sources: the forks' states on the
+  device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
+  then seeded on the device (state forking, no host round trip) and `forks` supply only the
+  small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
+  worlds with this description (None: no bar).
+  As a generator it yields after launching each chunk; run_direction_batch runs it to its end.
+  """
   if not forks:
     raise InputError("run_direction_batch needs at least one fork")
   directions = np.arange(len(DIRECTIONS)) if directions is None else np.asarray(directions, dtype=int)
@@ -428,6 +399,9 @@ def direction_batch_steps(
   return results, report
 
 
+run_direction_batch = warp_backend.driven(direction_batch_steps)
+
+
 def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dynamic, wall) -> list[dict[int, DirectionResult]]:
   gm = wgm.grasp
   loss = batch.loss_time.numpy().astype(np.float64)
@@ -465,38 +439,6 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   return out
 
 
-def reorient_forks(
-  wgm: warp_backend.WarpGraspModel,
-  outcome: warp_backend.BatchOutcome,
-  poses_mesh: np.ndarray,
-  protocol: ProtocolConfig,
-  *,
-  dynamic: DynamicConfig = DynamicConfig(),
-  device: str = "cuda",
-  chunk_steps: int = 50,
-  iterations: int | None = None,
-  tolerance: float | None = None,
-  solver: warp_backend.SolverMethod | str | None = None,
-  progress: bool = False,
-) -> tuple[ForkSet, warp_backend.BatchReport | None]:
-  """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
-
-  Every grasp whose pickup is OK restarts from its captured F_p-converged state (outcome from
-  simulate_pickup_batch(capture_squeezed=True)), the squeeze target raised to F_slip (slip_force
-  from its contact patch at F_p, on the host: a phase boundary), squeezes until it converges
-  again, lifts, and is forked fork_delay after the platform's lowest point. Returns the forks per
-  pose (None where the pickup failed, the raised squeeze did not converge or the object dropped)
-  with their device states, and the batch's report (None when no grasp was OK).
-  """
-  return warp_backend.drive(
-    reorient_fork_steps(
-      wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
-      iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
-    ),
-    device=device,
-  )
-
-
 def reorient_fork_steps(
   wgm: warp_backend.WarpGraspModel,
   outcome: warp_backend.BatchOutcome,
@@ -511,7 +453,16 @@ def reorient_fork_steps(
   solver: warp_backend.SolverMethod | str | None = None,
   progress: bool = False,
 ) -> Generator[None, None, tuple[ForkSet, warp_backend.BatchReport | None]]:
-  """reorient_forks (same arguments) as a host loop for warp.drive or warp.run_concurrently."""
+  """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
+
+  Every grasp whose pickup is OK restarts from its captured F_p-converged state (outcome from
+  simulate_pickup_batch(capture_squeezed=True)), the squeeze target raised to F_slip (slip_force
+  from its contact patch at F_p, on the host: a phase boundary), squeezes until it converges
+  again, lifts, and is forked fork_delay after the platform's lowest point. Returns the forks per
+  pose (None where the pickup failed, the raised squeeze did not converge or the object dropped)
+  with their device states, and the batch's report (None when no grasp was OK).
+  As a generator it yields after launching each chunk; reorient_forks runs it to its end.
+  """
   if outcome.squeezed is None:
     raise InputError("reorient_forks needs the pickup batch's squeezed states (capture_squeezed=True)")
   gm, sq = wgm.grasp, outcome.squeezed
@@ -541,50 +492,7 @@ def reorient_fork_steps(
   return ForkSet.of(raised, worlds, len(outcome.results)), raised.report
 
 
-def run_battery_batch(
-  scene: Scene | warp_backend.WarpGraspModel,
-  poses_mesh: np.ndarray,
-  protocol: ProtocolConfig = ProtocolConfig(),
-  *,
-  tests: set[str] | frozenset[str] = TESTS,
-  dynamic: DynamicConfig = DynamicConfig(),
-  device: str = "cuda",
-  directions: np.ndarray | None = None,
-  chunk_steps: int = 50,
-  iterations: int | None = None,
-  tolerance: float | None = None,
-  solver: warp_backend.SolverMethod | str | None = None,
-  progress: bool = False,
-  on_batch: Callable[[str, object], None] | None = None,
-) -> tuple[
-  list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]
-]:
-  """Squeeze + pickup of N poses (one batch of N worlds), then each dynamic test as one batch of
-  N × 16 worlds from the grasps' forks.
-
-  Returns (PickupResult per pose, {(grasp index, test name): {direction: DirectionResult}},
-  {batch name: its report}: "pickup" and "reorient_fork" (warp.BatchReport) and each dynamic
-  test's name (DirectionBatchReport), for the batches that ran); a
-  (grasp, test) key exists only where the grasp's fork for that test exists (mujoco_c.run_grasp's
-  fork is not None), which is what api._dynamic_outcome's `pickup_ok` is.
-
-  The pickup always runs its full hold (its metrics are filled even without "pickup" in tests);
-  the acceleration fork is captured on the device during that hold. The reorientation forks come
-  from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
-  simulated twice.
-  directions: a subset of direction indices (tests); iterations, tolerance, solver: as in
-  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr;
-  on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
-  mid-battery (a benchmark under a time limit) still has the batches that finished.
-  """
-  return warp_backend.drive(
-    battery_steps(
-      scene, poses_mesh, protocol, tests=tests, dynamic=dynamic, device=device, directions=directions,
-      chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
-      on_batch=on_batch,
-    ),
-    device=device,
-  )
+reorient_forks = warp_backend.driven(reorient_fork_steps)
 
 
 def battery_steps(
@@ -606,8 +514,26 @@ def battery_steps(
   None, None,
   tuple[list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]],
 ]:
-  """run_battery_batch (same arguments) as a host loop for warp.drive or warp.run_concurrently:
-  several (object, E) batteries run interleaved, each batch yielding after each chunk it launches."""
+  """Squeeze + pickup of N poses (one batch of N worlds), then each dynamic test as one batch of
+  N × 16 worlds from the grasps' forks.
+
+  Returns (PickupResult per pose, {(grasp index, test name): {direction: DirectionResult}},
+  {batch name: its report}: "pickup" and "reorient_fork" (warp.BatchReport) and each dynamic
+  test's name (DirectionBatchReport), for the batches that ran); a
+  (grasp, test) key exists only where the grasp's fork for that test exists (mujoco_c.run_grasp's
+  fork is not None), which is what api._dynamic_outcome's `pickup_ok` is.
+
+  The pickup always runs its full hold (its metrics are filled even without "pickup" in tests);
+  the acceleration fork is captured on the device during that hold. The reorientation forks come
+  from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
+  simulated twice.
+  directions: a subset of direction indices (tests); iterations, tolerance, solver: as in
+  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr;
+  on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
+  mid-battery (a benchmark under a time limit) still has the batches that finished.
+  As a generator it yields after launching each chunk of each batch, so several batteries can
+  run side by side (warp.run_concurrently); run_battery_batch runs it to its end.
+  """
   report_batch = on_batch or (lambda name, report: None)
   tests = frozenset(tests)
   if not tests or not tests <= TESTS:
@@ -654,3 +580,6 @@ def battery_steps(
     for i, result in zip(grasps, per_grasp):
       runs[(i, name)] = result
   return results, runs, reports
+
+
+run_battery_batch = warp_backend.driven(battery_steps)

@@ -403,7 +403,8 @@ def run_concurrently(
   peak memory then count the whole card's, shared with the other loops.
   """
   device = resolve_device(device)
-  streams = [wp.Stream(device) if device == "cuda" else None for _ in loops]
+  # a lone loop keeps the device's stream, as `drive` runs it (the path the GPU figures measured)
+  streams = [wp.Stream(device) if device == "cuda" and len(loops) > 1 else None for _ in loops]
   values: list = [None] * len(loops)
   running = list(range(len(loops)))
   with wp.ScopedDevice(device):

@@ -22,6 +22,7 @@ Usage: python tools/bench_warp.py [--json out.json] [--quick]
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import multiprocessing
 import os
@@ -205,6 +206,11 @@ def bench_warp_steps(
   raise RuntimeError("buffers still overflow")
 
 
+def status_counts(results) -> dict[str, int]:
+  """How many grasps ended with each status, in order of first appearance."""
+  return dict(collections.Counter(r.status.value for r in results))
+
+
 def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tolerance, iterations, solver,
                          device: str, label: str, units: int) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
@@ -230,10 +236,7 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   ]
   values = warp_backend.run_concurrently(loops, device=device)
   wall = time.perf_counter() - started
-  statuses = {}
-  for results, _, _ in values:
-    for r in results:
-      statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
+  statuses = status_counts([r for results, _, _ in values for r in results])
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
   hours = units * wall / count / 3600.0
   print(f"  {count} batteries of {len(poses)} grasps at once, Warp solver tolerance {label}: {wall:.1f} s wall,"
@@ -352,9 +355,7 @@ def main() -> None:
         on_batch=batch_ended,
       )
       battery = time.perf_counter() - started
-      statuses = {}
-      for r in results:
-        statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
+      statuses = status_counts(results)
       phases = {
         key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
                   saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,

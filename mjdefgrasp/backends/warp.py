@@ -363,12 +363,7 @@ class BatchOutcome:
 def drive(steps: Generator[None, None, object], *, device: str):
   """Runs a host loop (a generator of this module or warp_dynamic) to its end on `device`; returns
   its value."""
-  with wp.ScopedDevice(resolve_device(device)):
-    while True:
-      try:
-        next(steps)
-      except StopIteration as done:
-        return done.value
+  return run_concurrently([steps], device=device)[0]
 
 
 def driven(steps_function: Callable[..., Generator[None, None, object]]) -> Callable:
@@ -383,7 +378,7 @@ def driven(steps_function: Callable[..., Generator[None, None, object]]) -> Call
   returns = str(signature.return_annotation)  # "Generator[None, None, T]" (postponed annotations)
   prefix = "Generator[None, None, "
   if returns.startswith(prefix):
-    run.__signature__ = signature.replace(return_annotation=returns[len(prefix) : -1].strip().rstrip(","))
+    run.__signature__ = signature.replace(return_annotation=returns[len(prefix) : -1])
   return run
 
 

@@ -269,12 +269,16 @@ def main() -> None:
                            " and cap; 'scene' = the scene's (default, CG)")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
+  parser.add_argument("--no-single-battery", action="store_true",
+                      help="with --concurrent, skip the single battery (its baseline measured by an earlier run on the same machine)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.device == "cuda" and not warp_backend.cuda_available():
     _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
   if args.quick:
     args.nworld, args.objects, args.grasps = [1, 64], ["box300"], 0
+  if args.no_single_battery and not args.concurrent:
+    _fail("--no-single-battery runs only the --concurrent batteries; give --concurrent K")
   for n in (args.steps, args.warmup):
     if n % warp_backend.CHECK_EVERY:
       _fail(f"--steps and --warmup must be multiples of {warp_backend.CHECK_EVERY}")
@@ -341,56 +345,57 @@ def main() -> None:
     for tolerance, iterations, solver in settings if args.grasps and name in args.battery_objects else []:
       tol = setting_label(tolerance, iterations, solver)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
-      started = time.perf_counter()
+      if not args.no_single_battery:
+        started = time.perf_counter()
 
-      def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
-        print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
-              f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
-              f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}; solver iterations per world-step"
-              f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}",
-              flush=True)
+        def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
+          print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
+                f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
+                f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}; solver iterations per world-step"
+                f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}",
+                flush=True)
 
-      results, runs, reports = warp_dynamic.run_battery_batch(
-        wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance, solver=solver,
-        on_batch=batch_ended,
-      )
-      battery = time.perf_counter() - started
-      statuses = status_counts(results)
-      phases = {
-        key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
-                  saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,
-                  mean_solver_iterations=rep.mean_solver_iterations,
-                  batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1))
-        for key, rep in reports.items()
-      }
-      units = STUDY["objects"] * STUDY["moduli"]
-      entry.setdefault("battery", []).append(dict(
-        tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
-        peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
-      ))
-      print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
-      for key, ph in phases.items():
-        print(
-          f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
-          f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
-          f"  solver iterations per world-step {ph['mean_solver_iterations']:.0f}, per batch step {ph['batch_solver_iterations_per_step']:.0f}"
+        results, runs, reports = warp_dynamic.run_battery_batch(
+          wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance, solver=solver,
+          on_batch=batch_ended,
         )
-      print(
-        f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
-        f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
-      )
-      # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
-      # world-steps at the best step rate measured above bound what fuller batches could reach.
-      world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
-      rates = [r["world_steps_per_s"] for r in entry["warp"]
-               if (r.get("tolerance"), r.get("iterations"), r.get("solver")) == (tolerance, iterations, solver) and "world_steps_per_s" in r]
-      entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
-      print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
-      if rates:
-        bound = units * world_steps / max(rates) / 3600.0
-        entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
-        print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
-      print()
+        battery = time.perf_counter() - started
+        statuses = status_counts(results)
+        phases = {
+          key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
+                    saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,
+                    mean_solver_iterations=rep.mean_solver_iterations,
+                    batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1))
+          for key, rep in reports.items()
+        }
+        units = STUDY["objects"] * STUDY["moduli"]
+        entry.setdefault("battery", []).append(dict(
+          tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+          peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
+        ))
+        print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
+        for key, ph in phases.items():
+          print(
+            f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
+            f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
+            f"  solver iterations per world-step {ph['mean_solver_iterations']:.0f}, per batch step {ph['batch_solver_iterations_per_step']:.0f}"
+          )
+        print(
+          f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
+          f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
+        )
+        # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
+        # world-steps at the best step rate measured above bound what fuller batches could reach.
+        world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
+        rates = [r["world_steps_per_s"] for r in entry["warp"]
+                 if (r.get("tolerance"), r.get("iterations"), r.get("solver")) == (tolerance, iterations, solver) and "world_steps_per_s" in r]
+        entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
+        print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
+        if rates:
+          bound = units * world_steps / max(rates) / 3600.0
+          entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
+          print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
+        print()
       for count in args.concurrent:
         entry.setdefault("concurrent", []).append(
           concurrent_batteries(counts, count, poses, folder, tolerance=tolerance, iterations=iterations, solver=solver,

@@ -23,6 +23,8 @@
 #                                            # (CCD_LIMIT=S, default 300)
 #   bash tools/gpu_session.sh concurrent     # the battery (tolerance 1e-4, cap $BATTERY_ITERATIONS, default 100), then
 #                                            # $CONCURRENT (default 4) batteries at once, one CUDA stream each
+#                                            # (CONCURRENT_BASELINE=0 skips the single battery: run `battery` with
+#                                            # BATTERY_ITERATIONS=100 on the same warm machine first)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -104,7 +106,7 @@ for stage in "$@"; do
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \
-                  --c-seconds 1 --json "$OUT/concurrent.json" ;;
+                  --c-seconds 1 $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) --json "$OUT/concurrent.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

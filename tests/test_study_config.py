@@ -155,7 +155,7 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
   unit = study.units(config)[0]
   for backend, expected in [(study.Backend.WARP, {"warp_tolerance": 1e-4, "warp_iterations": 100}), (study.Backend.MUJOCO, {})]:
     seen.clear()
-    task = study._task(dataclasses.replace(config, backend=backend), layout, unit, jobs=1, progress=False)
+    task = study._task(dataclasses.replace(config, backend=backend), layout, (unit,), jobs=1, progress=False)
     with pytest.raises(RuntimeError, match="stop after the call"):
       study.run_unit(task)
     assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected

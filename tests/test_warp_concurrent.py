@@ -4,6 +4,8 @@ CUDA each also runs on its own stream (measured by `bash tools/gpu_session.sh co
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -78,15 +80,49 @@ def test_a_failing_battery_stops_the_others(units):
   assert finished == []
 
 
-def test_evaluate_runs_its_moduli_side_by_side_and_files_each_under_its_own(tmp_path):
-  from mjdefgrasp.api import evaluate
-  from mjdefgrasp.grasps.pose import GraspSet
+def test_a_study_runs_an_objects_moduli_in_one_call_and_files_each_under_its_own(tmp_path, monkeypatch):
+  """moduli_per_call = 0: one evaluate call runs both moduli side by side; the study publishes
+  each unit's rows under its own modulus and, run again, has nothing left to do."""
+  from mjdefgrasp import api
+  from mjdefgrasp.dataset import study
 
   box_object(tmp_path)  # writes box.msh
-  table = evaluate(
-    tmp_path / "box.msh", young=list(MODULI), grasps=GraspSet(poses=POSES[:1]), tests="pickup", protocol=PROTOCOL,
-    backend="warp", device="cpu", warp_iterations=CPU_ITERATIONS, out=tmp_path / "run", progress=False,
-  ).set_index("young")
+  np.save(tmp_path / "grasps.npy", POSES[:1])
+  (tmp_path / "study.toml").write_text(f"""
+objects = ["box.msh"]
+moduli = {list(MODULI)}
+grasps = "grasps.npy"
+tests = ["pickup"]
+backend = "warp"
+moduli_per_call = 0
+out = "out"
+
+[warp]
+iterations = {CPU_ITERATIONS}
+
+[protocol]
+squeeze.closing_speed = {PROTOCOL.squeeze.closing_speed}
+squeeze.force_ramp_time = {PROTOCOL.squeeze.force_ramp_time}
+pickup.hold_time = {PROTOCOL.pickup.hold_time}
+pickup.platform_drop = {PROTOCOL.pickup.platform_drop}
+""")
+  config = study.load_config(tmp_path / "study.toml")
+  calls = []
+  evaluate = api.evaluate
+
+  @functools.wraps(evaluate)  # keeps the signature the study inspects
+  def counted(*args, **kwargs):
+    calls.append(kwargs["young"])
+    return evaluate(*args, **kwargs)
+
+  monkeypatch.setattr(api, "evaluate", counted)
+  report = study.run(config, progress=False)
+  assert calls == [MODULI] and sorted(report.ran) == ["box_E2e5", "box_E2e6"]
+  assert (config.out / "units" / "box_E2e5+box_E2e6" / "results.parquet").is_file()
+  table = study.read_table(config.out).set_index("young")
   assert sorted(table.index) == sorted(MODULI) and (table.status == "ok").all()
   # each unit's rows are its own: the same squeeze deforms the softer box more (a swap reverses it)
   assert table.loc[MODULI[0], "deformation_max"] > 2 * table.loc[MODULI[1], "deformation_max"]
+
+  again = study.run(config, progress=False)
+  assert again.ran == () and calls == [MODULI]

@@ -140,6 +140,10 @@ class StudyConfig:
       it idle altogether; several units share it. Kernels of different processes run side by side
       only under NVIDIA MPS; without it the card time-slices between them and only those idle
       phases overlap.
+    moduli_per_call: Warp: up to this many of an object's moduli run in one ``evaluate`` call,
+      their batteries side by side on the card, one CUDA stream each (None: all of them). The
+      kernels of one process overlap without MPS; each call holds its units' models in GPU memory
+      at once. MuJoCo C runs one modulus per call.
   """
 
   objects: tuple[ObjectSpec, ...]
@@ -156,6 +160,7 @@ class StudyConfig:
   jobs: int | None = None
   gpus: int | None = None
   units_per_gpu: int = 1
+  moduli_per_call: int | None = 1
 
   def __post_init__(self):
     if not self.objects:
@@ -181,6 +186,8 @@ class StudyConfig:
       raise InputError(f"gpus must be at least 1, got {self.gpus}")
     if self.units_per_gpu < 1:
       raise InputError(f"units_per_gpu must be at least 1, got {self.units_per_gpu}")
+    if self.moduli_per_call is not None and self.moduli_per_call < 1:
+      raise InputError(f"moduli_per_call must be at least 1 (0: all of an object's moduli), got {self.moduli_per_call}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -200,11 +207,24 @@ def units(config: StudyConfig) -> list[Unit]:
   return [Unit(object=o, young=float(e)) for o in config.objects for e in config.moduli]
 
 
+def calls(config: StudyConfig, pending: list[Unit]) -> list[tuple[Unit, ...]]:
+  """The pending units grouped into ``evaluate`` calls, in order: on Warp an object's moduli, up to
+  moduli_per_call of them per call; on MuJoCo C one unit per call."""
+  size = (config.moduli_per_call or len(config.moduli)) if config.backend is Backend.WARP else 1
+  groups: list[list[Unit]] = []
+  for unit in pending:
+    if groups and groups[-1][0].object == unit.object and len(groups[-1]) < size:
+      groups[-1].append(unit)
+    else:
+      groups.append([unit])
+  return [tuple(group) for group in groups]
+
+
 # -- configuration --------------------------------------------------------------------------
 
 _TOP_KEYS = frozenset({
   "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "warp", "protocol", "dynamic", "out", "jobs",
-  "gpus", "units_per_gpu",
+  "gpus", "units_per_gpu", "moduli_per_call",
 })
 
 
@@ -327,6 +347,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     jobs=count("jobs", None, zero_is_default=True),  # 0: every core / every GPU
     gpus=count("gpus", None, zero_is_default=True),
     units_per_gpu=count("units_per_gpu", 1),
+    moduli_per_call=count("moduli_per_call", 1) or None,  # 0: all of an object's moduli
   )
 
 
@@ -461,8 +482,9 @@ class StudyLayout:
   def manifest_file(self, unit: Unit) -> pathlib.Path:
     return self.root / MANIFEST_DIR / f"{unit.name}.json"
 
-  def work_dir(self, unit: Unit) -> pathlib.Path:
-    return self.root / UNITS_DIR / unit.name
+  def work_dir(self, call: tuple[Unit, ...]) -> pathlib.Path:
+    """An evaluate call's working folder (per-grasp resume): a lone unit's keeps its name."""
+    return self.root / UNITS_DIR / "+".join(u.name for u in call)
 
   def entries(self) -> dict[str, dict]:
     folder = self.root / MANIFEST_DIR
@@ -583,9 +605,10 @@ def _write_study_file(layout: StudyLayout, config: StudyConfig, study_hash: str)
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class UnitTask:
-  """Everything a worker needs to run one unit (picklable; no open files)."""
+  """Everything a worker needs to run one ``evaluate`` call (picklable; no open files): units of
+  one object at distinct moduli; material: theirs but E."""
 
-  unit: Unit
+  units: tuple[Unit, ...]
   material: Material
   grasps: int | str
   tests: tuple[str, ...]
@@ -602,7 +625,8 @@ class UnitTask:
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class UnitOutput:
   """A finished unit as the driver publishes it. table: its rows; arrays: reference-named, rows
-  in grasp-id order; nodes, elements: mesh size; wall_time: the task's duration [s]."""
+  in grasp-id order; nodes, elements: mesh size; wall_time: the duration of its task [s] (shared
+  by the units of one evaluate call)."""
 
   unit: Unit
   table: pd.DataFrame
@@ -612,8 +636,9 @@ class UnitOutput:
   wall_time: float
 
 
-def run_unit(task: UnitTask) -> UnitOutput:
-  """Runs one unit through ``evaluate`` (resuming per grasp in its work dir) and returns it."""
+def run_unit(task: UnitTask) -> list[UnitOutput]:
+  """Runs the task's units through one ``evaluate`` call (resuming per grasp in its work dir) and
+  returns them in the task's order."""
   from mjdefgrasp.api import evaluate
 
   started = time.perf_counter()
@@ -626,34 +651,43 @@ def run_unit(task: UnitTask) -> UnitOutput:
   try:
     kwargs = {"backend": task.backend.value} if task.backend is not Backend.MUJOCO else {}
     if task.backend is Backend.WARP:
-      kwargs.update(task.warp.evaluate_options())
+      from mjdefgrasp.backends import warp as warp_backend
+
+      # without a CUDA device the study still runs, slowly, on Warp's CPU device (gpu_workers: one worker)
+      kwargs.update(task.warp.evaluate_options(), device="cuda" if warp_backend.cuda_available() else "cpu")
     if "dynamic" in inspect.signature(evaluate).parameters:
       kwargs["dynamic"] = task.dynamic
+    obj = task.units[0].object
     table = evaluate(
-      task.unit.object.source,
-      young=task.unit.young,
+      obj.source,
+      young=tuple(u.young for u in task.units),
       material=task.material,
       grasps=task.grasps,
       tests=task.tests,
       out=work,
       seed=task.seed,
       jobs=task.jobs,
-      scale=task.unit.object.scale,
+      scale=obj.scale,
       protocol=task.protocol,
       progress=task.progress,
       **kwargs,
     )
-    run_info = json.loads((work / "run.json").read_text())
-    size = run_info["objects"][task.unit.object.name]
-    arrays_file = work / "arrays" / f"{unit_name(task.unit.object.name, task.unit.young)}.h5"
-    arrays = defgraspsim.read_arrays(arrays_file) if arrays_file.exists() else {}
+    size = json.loads((work / "run.json").read_text())["objects"][obj.name]
+    arrays = {}
+    for unit in task.units:
+      arrays_file = work / "arrays" / f"{unit.name}.h5"
+      arrays[unit.name] = defgraspsim.read_arrays(arrays_file) if arrays_file.exists() else {}
   finally:
     if scratch is not None:
       scratch.cleanup()
-  return UnitOutput(
-    unit=task.unit, table=table, arrays=arrays, nodes=int(size["nodes"]), elements=int(size["elements"]),
-    wall_time=time.perf_counter() - started,
-  )
+  wall_time = time.perf_counter() - started
+  return [
+    UnitOutput(
+      unit=unit, table=table[table.young == unit.young].reset_index(drop=True), arrays=arrays[unit.name],
+      nodes=int(size["nodes"]), elements=int(size["elements"]), wall_time=wall_time,
+    )
+    for unit in task.units
+  ]
 
 
 def parallelism(n_units: int, grasps: int, cores: int) -> tuple[int, int]:
@@ -725,9 +759,9 @@ def run(
   if pending:
     count = grasps_per_unit(config)
     if ray_address is not None:
-      _run_ray(config, layout, pending, count, ray_address, publish_output)
+      _run_ray(config, layout, calls(config, pending), count, ray_address, publish_output)
     else:
-      _run_local(config, layout, pending, count, progress, publish_output)
+      _run_local(config, layout, calls(config, pending), count, progress, publish_output)
   table = read_table(layout.root)
   atomic_write(layout.root / RESULTS_FILE, lambda p: table.to_parquet(p, index=False))
   return StudyReport(
@@ -739,10 +773,10 @@ def run(
   )
 
 
-def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, progress: bool) -> UnitTask:
+def _task(config: StudyConfig, layout: StudyLayout, call: tuple[Unit, ...], *, jobs: int, progress: bool) -> UnitTask:
   return UnitTask(
-    unit=unit,
-    material=dataclasses.replace(config.material, young=unit.young),
+    units=call,
+    material=config.material,
     grasps=config.grasps,
     tests=config.tests,
     seed=config.seed,
@@ -750,7 +784,7 @@ def _task(config: StudyConfig, layout: StudyLayout, unit: Unit, *, jobs: int, pr
     warp=config.warp,
     protocol=config.protocol,
     dynamic=config.dynamic,
-    work_dir=str(layout.work_dir(unit)),
+    work_dir=str(layout.work_dir(call)),
     jobs=jobs,
     progress=progress,
   )
@@ -802,35 +836,37 @@ def gpu_workers(config: StudyConfig, pending: int) -> int:
   return max(1, min(gpu_cards(config) * config.units_per_gpu, pending))
 
 
-def _run_local(config, layout, pending, grasps, progress, publish_output) -> None:
+def _run_local(config, layout, pending_calls, grasps, progress, publish_output) -> None:
   import multiprocessing
   from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
   cores = config.jobs or os.cpu_count() or 1
   pool_options = {}
   if config.backend is Backend.WARP:
-    # units_per_gpu processes per GPU, each pinned to its card; units queue on the workers
-    at_once, jobs = gpu_workers(config, len(pending)), 1
+    # units_per_gpu processes per GPU, each pinned to its card; calls queue on the workers
+    at_once, jobs = gpu_workers(config, len(pending_calls)), 1
     if at_once > 1:
       pool_options = gpu_pool_options(min(gpu_cards(config), at_once), per_gpu=config.units_per_gpu)
   else:
-    at_once, jobs = parallelism(len(pending), grasps, cores)
+    at_once, jobs = parallelism(len(pending_calls), grasps, cores)
   if at_once == 1:
-    for unit in pending:
-      publish_output(run_unit(_task(config, layout, unit, jobs=jobs, progress=progress)))
+    for call in pending_calls:
+      for output in run_unit(_task(config, layout, call, jobs=jobs, progress=progress)):
+        publish_output(output)
     return
 
   # `spawn`: a forked MuJoCo/OpenGL/Warp state is not safe to reuse.
   context = multiprocessing.get_context("spawn")
   with ProcessPoolExecutor(max_workers=at_once, mp_context=context, **pool_options) as pool:
-    running = {pool.submit(run_unit, _task(config, layout, u, jobs=jobs, progress=False)) for u in pending}
+    running = {pool.submit(run_unit, _task(config, layout, call, jobs=jobs, progress=False)) for call in pending_calls}
     while running:
       finished, running = wait(running, return_when=FIRST_COMPLETED)
       for future in finished:
-        publish_output(future.result())
+        for output in future.result():
+          publish_output(output)
 
 
-def _run_ray(config, layout, pending, grasps, address, publish_output) -> None:
+def _run_ray(config, layout, pending_calls, grasps, address, publish_output) -> None:
   try:
     import ray
   except ImportError:
@@ -842,14 +878,15 @@ def _run_ray(config, layout, pending, grasps, address, publish_output) -> None:
   if config.backend is Backend.WARP:
     cpus, gpus = 1, 1 / config.units_per_gpu
   else:
-    _, cpus = parallelism(len(pending), grasps, cluster_cpus)
+    _, cpus = parallelism(len(pending_calls), grasps, cluster_cpus)
     cpus, gpus = max(1, min(cpus, node_cpus)), 0
   remote = ray.remote(run_unit).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
-  refs = [remote.remote(_task(config, layout, u, jobs=cpus, progress=False)) for u in pending]
+  refs = [remote.remote(_task(config, layout, call, jobs=cpus, progress=False)) for call in pending_calls]
   while refs:
     ready, refs = ray.wait(refs, num_returns=1)
     for ref in ready:
-      publish_output(ray.get(ref))
+      for output in ray.get(ref):
+        publish_output(output)
 
 
 # -- publication ----------------------------------------------------------------------------
@@ -916,7 +953,7 @@ def _measured_rows(layout: StudyLayout) -> pd.DataFrame:
   for path in sorted((layout.root / UNITS_DIR).glob("*/partial/*/grasp_*.npz")):
     with np.load(path) as data:
       row = json.loads(str(data["__row__"]))
-    rows.append({"object": row["object"], "sim_time": row.get("sim_time"), "wall_time": row.get("wall_time"), "unit": path.parents[2].name, "grasp_id": row["grasp_id"]})
+    rows.append({"object": row["object"], "sim_time": row.get("sim_time"), "wall_time": row.get("wall_time"), "unit": path.parent.name, "grasp_id": row["grasp_id"]})
   frame = pd.DataFrame(rows, columns=["object", "sim_time", "wall_time", "unit", "grasp_id"])
   return frame.dropna(subset=["sim_time", "wall_time"])
 
@@ -985,6 +1022,12 @@ def _warp_label(warp: WarpSolverSettings) -> str:
   return f" ({', '.join(given)})" if given else " (the scene's solver settings)"
 
 
+def _calls_label(config: StudyConfig, pending: list[Unit]) -> str:
+  groups = calls(config, pending)
+  at_once = max((len(g) for g in groups), default=0)
+  return f"{len(groups)} evaluate call(s), up to {at_once} moduli side by side in each"
+
+
 def describe_plan(config: StudyConfig, layout: StudyLayout, study_units: list[Unit], done: set[str], sizes) -> str:
   pending = [u for u in study_units if u.name not in done]
   cost = estimate_cost(config, layout, pending, sizes)
@@ -992,7 +1035,7 @@ def describe_plan(config: StudyConfig, layout: StudyLayout, study_units: list[Un
   lines = [
     f"study {layout.root}: {len(config.objects)} objects × {len(config.moduli)} moduli = {len(study_units)} units, "
     f"{grasps_per_unit(config)} grasps each, tests {', '.join(config.tests)}, backend {config.backend.value}"
-    + (_warp_label(config.warp) if config.backend is Backend.WARP else ""),
+    + (_warp_label(config.warp) + f", {_calls_label(config, pending)}" if config.backend is Backend.WARP else ""),
     f"{'unit':<28} {'elements':>8} {'status':<9} {'est. core-s':>11}",
   ]
   for unit in study_units:

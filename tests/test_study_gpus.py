@@ -85,3 +85,19 @@ def test_workers_share_a_gpu_in_turn(monkeypatch):
     seen = dict(pool.map(pinned_device, [barrier] * 3))
   assert len(seen) == 3
   assert sorted(seen.values()) == ["3", "3", "5"]
+
+
+def test_warp_calls_group_an_objects_moduli(warp_config):
+  config = dataclasses.replace(warp_config, moduli=(2e4, 2e5, 2e6))
+  every = study.units(config)  # cone and prism × three moduli, object-major
+  names = lambda groups: [[u.name for u in g] for g in groups]  # noqa: E731
+  assert names(study.calls(dataclasses.replace(config, moduli_per_call=2), every)) == [
+    ["prism_E2e4", "prism_E2e5"], ["prism_E2e6"], ["cone_E2e4", "cone_E2e5"], ["cone_E2e6"],
+  ]
+  # a finished unit leaves its object's others in one call; a call never spans two objects
+  pending = [u for u in every if u.name != "prism_E2e5"]
+  assert names(study.calls(dataclasses.replace(config, moduli_per_call=None), pending)) == [
+    ["prism_E2e4", "prism_E2e6"], ["cone_E2e4", "cone_E2e5", "cone_E2e6"],
+  ]
+  assert all(len(g) == 1 for g in study.calls(dataclasses.replace(config, backend=study.Backend.MUJOCO, moduli_per_call=None), every))
+  assert study.load_config(write_study(warp_config.out.parent / "zero", "study"), overrides=["moduli_per_call=0"]).moduli_per_call is None

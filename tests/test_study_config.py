@@ -157,7 +157,7 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
     seen.clear()
     task = study._task(dataclasses.replace(config, backend=backend), layout, (unit,), jobs=1, progress=False)
     with pytest.raises(RuntimeError, match="stop after the call"):
-      study.run_unit(task)
+      study.run_call(task)
     assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
 
 
@@ -179,10 +179,10 @@ def _no_simulation(monkeypatch):
   calls = collections.Counter()
 
   def forbidden(task):
-    calls["run_unit"] += 1
+    calls["run_call"] += 1
     raise AssertionError("a unit ran")
 
-  monkeypatch.setattr(study, "run_unit", forbidden)
+  monkeypatch.setattr(study, "run_call", forbidden)
   return calls
 
 

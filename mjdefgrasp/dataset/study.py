@@ -604,7 +604,7 @@ def _write_study_file(layout: StudyLayout, config: StudyConfig, study_hash: str)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class UnitTask:
+class CallTask:
   """Everything a worker needs to run one ``evaluate`` call (picklable; no open files): units of
   one object at distinct moduli; material: theirs but E."""
 
@@ -636,7 +636,7 @@ class UnitOutput:
   wall_time: float
 
 
-def run_unit(task: UnitTask) -> list[UnitOutput]:
+def run_call(task: CallTask) -> list[UnitOutput]:
   """Runs the task's units through one ``evaluate`` call (resuming per grasp in its work dir) and
   returns them in the task's order."""
   from mjdefgrasp.api import evaluate
@@ -773,8 +773,8 @@ def run(
   )
 
 
-def _task(config: StudyConfig, layout: StudyLayout, call: tuple[Unit, ...], *, jobs: int, progress: bool) -> UnitTask:
-  return UnitTask(
+def _task(config: StudyConfig, layout: StudyLayout, call: tuple[Unit, ...], *, jobs: int, progress: bool) -> CallTask:
+  return CallTask(
     units=call,
     material=config.material,
     grasps=config.grasps,
@@ -851,14 +851,14 @@ def _run_local(config, layout, pending_calls, grasps, progress, publish_output) 
     at_once, jobs = parallelism(len(pending_calls), grasps, cores)
   if at_once == 1:
     for call in pending_calls:
-      for output in run_unit(_task(config, layout, call, jobs=jobs, progress=progress)):
+      for output in run_call(_task(config, layout, call, jobs=jobs, progress=progress)):
         publish_output(output)
     return
 
   # `spawn`: a forked MuJoCo/OpenGL/Warp state is not safe to reuse.
   context = multiprocessing.get_context("spawn")
   with ProcessPoolExecutor(max_workers=at_once, mp_context=context, **pool_options) as pool:
-    running = {pool.submit(run_unit, _task(config, layout, call, jobs=jobs, progress=False)) for call in pending_calls}
+    running = {pool.submit(run_call, _task(config, layout, call, jobs=jobs, progress=False)) for call in pending_calls}
     while running:
       finished, running = wait(running, return_when=FIRST_COMPLETED)
       for future in finished:
@@ -880,7 +880,7 @@ def _run_ray(config, layout, pending_calls, grasps, address, publish_output) -> 
   else:
     _, cpus = parallelism(len(pending_calls), grasps, cluster_cpus)
     cpus, gpus = max(1, min(cpus, node_cpus)), 0
-  remote = ray.remote(run_unit).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
+  remote = ray.remote(run_call).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
   refs = [remote.remote(_task(config, layout, call, jobs=cpus, progress=False)) for call in pending_calls]
   while refs:
     ready, refs = ray.wait(refs, num_returns=1)

@@ -211,8 +211,8 @@ def status_counts(results) -> dict[str, int]:
   return dict(collections.Counter(r.status.value for r in results))
 
 
-def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tolerance, iterations, solver,
-                         device: str, label: str, units: int) -> dict:
+def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tests: frozenset[str], tolerance,
+                         iterations, solver, device: str, label: str, units: int) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
   repeated modulus is another unit to the card); their wall time and the study at that rate."""
   prepared = []
@@ -229,7 +229,7 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
 
   loops = [
     warp_dynamic.battery_steps(
-      unit, poses, ProtocolConfig(), device=device, iterations=iterations, tolerance=tolerance, solver=solver,
+      unit, poses, ProtocolConfig(), tests=tests, device=device, iterations=iterations, tolerance=tolerance, solver=solver,
       on_batch=lambda batch, report, k=k: batch_ended(k, batch, report),
     )
     for k, unit in enumerate(prepared)
@@ -238,10 +238,10 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   wall = time.perf_counter() - started
   statuses = status_counts([r for results, _, _ in values for r in results])
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
-  hours = units * wall / count / 3600.0
-  print(f"  {count} batteries of {len(poses)} grasps at once, Warp solver tolerance {label}: {wall:.1f} s wall,"
-        f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB;"
-        f" DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})")
+  hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
+  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once, Warp solver tolerance {label}: {wall:.1f} s wall,"
+        f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
+        + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})" if hours is not None else ""))
   return dict(batteries=count, grasps=len(poses), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
 
@@ -269,6 +269,8 @@ def main() -> None:
                            " and cap; 'scene' = the scene's (default, CG)")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
+  parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
+                      help="tests of the battery runs (default all four; the study is projected only then)")
   parser.add_argument("--no-single-battery", action="store_true",
                       help="with --concurrent, skip the single battery (its baseline measured by an earlier run on the same machine)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
@@ -277,6 +279,8 @@ def main() -> None:
     _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
   if args.quick:
     args.nworld, args.objects, args.grasps = [1, 64], ["box300"], 0
+  battery_tests = frozenset(args.battery_tests)
+  whole = battery_tests == warp_dynamic.TESTS  # the study is projected from whole batteries only
   if args.no_single_battery and not args.concurrent:
     _fail("--no-single-battery runs only the --concurrent batteries; give --concurrent K")
   for n in (args.steps, args.warmup):
@@ -356,8 +360,8 @@ def main() -> None:
                 flush=True)
 
         results, runs, reports = warp_dynamic.run_battery_batch(
-          wgm, poses, ProtocolConfig(), device=args.device, iterations=iterations, tolerance=tolerance, solver=solver,
-          on_batch=batch_ended,
+          wgm, poses, ProtocolConfig(), tests=battery_tests, device=args.device, iterations=iterations, tolerance=tolerance,
+          solver=solver, on_batch=batch_ended,
         )
         battery = time.perf_counter() - started
         statuses = status_counts(results)
@@ -370,20 +374,23 @@ def main() -> None:
         }
         units = STUDY["objects"] * STUDY["moduli"]
         entry.setdefault("battery", []).append(dict(
-          tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, wall_s=battery, statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0,
+          tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, tests=sorted(battery_tests), wall_s=battery,
+          statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0 if whole else None,
           peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
         ))
-        print(f"  four-test battery of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
+        kind = "four-test battery" if whole else f"battery ({', '.join(sorted(battery_tests))})"
+        print(f"  {kind} of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
         for key, ph in phases.items():
           print(
             f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
             f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
             f"  solver iterations per world-step {ph['mean_solver_iterations']:.0f}, per batch step {ph['batch_solver_iterations_per_step']:.0f}"
           )
-        print(
-          f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
-          f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
-        )
+        if whole:
+          print(
+            f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
+            f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
+          )
         # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
         # world-steps at the best step rate measured above bound what fuller batches could reach.
         world_steps = sum(ph["nworld"] * ph["steps"] for ph in phases.values())
@@ -391,15 +398,15 @@ def main() -> None:
                  if (r.get("tolerance"), r.get("iterations"), r.get("solver")) == (tolerance, iterations, solver) and "world_steps_per_s" in r]
         entry["battery"][-1].update(world_steps=world_steps, world_steps_per_s=world_steps / battery)
         print(f"  battery world-steps: {world_steps:,} in {battery:.1f} s = {world_steps / battery:,.0f} world-steps/s", end="")
-        if rates:
+        if rates and whole:
           bound = units * world_steps / max(rates) / 3600.0
           entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
           print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
         print()
       for count in args.concurrent:
         entry.setdefault("concurrent", []).append(
-          concurrent_batteries(counts, count, poses, folder, tolerance=tolerance, iterations=iterations, solver=solver,
-                               device=args.device, label=tol, units=units)
+          concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
+                               solver=solver, device=args.device, label=tol, units=units)
         )
     out["objects"][name] = entry
   if args.json:

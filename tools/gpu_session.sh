@@ -24,7 +24,8 @@
 #   bash tools/gpu_session.sh concurrent     # the battery (tolerance 1e-4, cap $BATTERY_ITERATIONS, default 100), then
 #                                            # $CONCURRENT (default 4) batteries at once, one CUDA stream each
 #                                            # (CONCURRENT_BASELINE=0 skips the single battery: run `battery` with
-#                                            # BATTERY_ITERATIONS=100 on the same warm machine first)
+#                                            # BATTERY_ITERATIONS=100 on the same warm machine first;
+#                                            # BATTERY_TESTS=pickup runs only that test, in both stages)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -101,12 +102,14 @@ for stage in "$@"; do
       return_tables ;;
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
-               --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 --json "$OUT/battery.json" ;;
+               --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 \
+               --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \
-                  --c-seconds 1 $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) --json "$OUT/concurrent.json" ;;
+                  --c-seconds 1 --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} \
+                  $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) --json "$OUT/concurrent.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

@@ -349,6 +349,7 @@ def main() -> None:
     for tolerance, iterations, solver in settings if args.grasps and name in args.battery_objects else []:
       tol = setting_label(tolerance, iterations, solver)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
+      units = STUDY["objects"] * STUDY["moduli"]
       if not args.no_single_battery:
         started = time.perf_counter()
 
@@ -372,7 +373,6 @@ def main() -> None:
                     batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1))
           for key, rep in reports.items()
         }
-        units = STUDY["objects"] * STUDY["moduli"]
         entry.setdefault("battery", []).append(dict(
           tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, tests=sorted(battery_tests), wall_s=battery,
           statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0 if whole else None,

@@ -87,10 +87,11 @@ def test_whole_battery_is_one_batch(warp_outcome, request):
 
 def test_solver_tally_is_consistent(warp_outcome):
   # Each step's batch count is its slowest world's, so it bounds every world's sum; a step at the
-  # cap adds the cap's iterations; nothing exceeds the cap on every step.
+  # cap adds the cap's iterations; nothing exceeds the cap on every step. The running worlds'
+  # count sits between: a world's sum covers only its running steps, and finished worlds only add.
   report = warp_outcome.report
   assert report.solver_iterations.shape == (len(POSES),) and np.all(report.solver_iterations > 0)
-  assert report.batch_solver_iterations >= report.solver_iterations.max()
+  assert report.batch_solver_iterations >= report.running_batch_solver_iterations >= report.solver_iterations.max()
   assert report.batch_solver_iterations <= CPU_ITERATIONS * report.steps
   assert np.all(report.solver_iterations >= CPU_ITERATIONS * report.saturated_steps)
   assert 0 < report.mean_solver_iterations <= CPU_ITERATIONS

@@ -357,7 +357,8 @@ def main() -> None:
           print(f"    ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps {report.wall_time:8.1f} s"
                 f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
                 f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}; solver iterations per world-step"
-                f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}",
+                f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}"
+                f" (of its running worlds {report.running_batch_solver_iterations / max(report.steps, 1):.0f})",
                 flush=True)
 
         results, runs, reports = warp_dynamic.run_battery_batch(
@@ -370,7 +371,8 @@ def main() -> None:
           key: dict(nworld=rep.nworld, wall_s=rep.wall_time, steps=rep.steps, reruns=len(rep.reruns),
                     saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,
                     mean_solver_iterations=rep.mean_solver_iterations,
-                    batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1))
+                    batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1),
+                    running_batch_solver_iterations_per_step=rep.running_batch_solver_iterations / max(rep.steps, 1))
           for key, rep in reports.items()
         }
         entry.setdefault("battery", []).append(dict(
@@ -385,6 +387,7 @@ def main() -> None:
             f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
             f"  re-runs {ph['reruns']}  worlds at the iteration cap {ph['saturated_worlds']}"
             f"  solver iterations per world-step {ph['mean_solver_iterations']:.0f}, per batch step {ph['batch_solver_iterations_per_step']:.0f}"
+            f" (of its running worlds {ph['running_batch_solver_iterations_per_step']:.0f})"
           )
         if whole:
           print(

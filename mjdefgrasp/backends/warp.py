@@ -281,7 +281,9 @@ class BatchReport:
   hit its iteration cap, shape (nworld,); solver_iterations: per world, solver iterations summed
   over its running steps, shape (nworld,); mean_solver_iterations: per running world-step;
   batch_solver_iterations: the largest world's iterations summed over steps (the batch's solve
-  loop runs that long, see SolverTally); other_overflows:
+  loop runs that long, see SolverTally); running_batch_solver_iterations: the same over the
+  worlds still running at each step (finished worlds are stepped on: the gap between the two is
+  what they cost the loop); other_overflows:
   bitmask of non-buffer overflows seen (iterations, line search); peak_memory: device memory
   high-water mark [bytes] (CUDA mempool; 0 on the CPU); solver: the constraint solver it ran.
   """
@@ -296,6 +298,7 @@ class BatchReport:
   solver_iterations: np.ndarray
   mean_solver_iterations: float
   batch_solver_iterations: int
+  running_batch_solver_iterations: int
   other_overflows: int
   peak_memory: int
   solver: SolverMethod
@@ -743,8 +746,8 @@ class SolverTally:
     self.saturated = wp.zeros(nworld, dtype=int)
     self.iterations_run = wp.zeros(nworld, dtype=int)
     self.running_steps = wp.zeros(nworld, dtype=int)
-    self.batch_iterations = wp.zeros(1, dtype=int)
-    self._step_max = wp.zeros(1, dtype=int)
+    self.batch_iterations = wp.zeros(2, dtype=int)  # all worlds, running worlds
+    self._step_max = wp.zeros(2, dtype=int)
 
   def record(self, d, phase, finished: int) -> None:
     """After a step; a world counts as running while phase[w] != finished."""
@@ -756,12 +759,15 @@ class SolverTally:
 
   def summary(self) -> dict:
     """The batch reports' fields (host sync): saturated_steps and solver_iterations per world,
-    mean_solver_iterations per running world-step, batch_solver_iterations, solver."""
+    mean_solver_iterations per running world-step, batch_solver_iterations,
+    running_batch_solver_iterations, solver."""
     iterations_run = self.iterations_run.numpy()
+    batch_iterations = self.batch_iterations.numpy()
     return dict(
       saturated_steps=self.saturated.numpy(), solver_iterations=iterations_run,
       mean_solver_iterations=float(iterations_run.sum()) / max(int(self.running_steps.numpy().sum()), 1),
-      batch_solver_iterations=int(self.batch_iterations.numpy()[0]), solver=self.method,
+      batch_solver_iterations=int(batch_iterations[0]), running_batch_solver_iterations=int(batch_iterations[1]),
+      solver=self.method,
     )
 
 

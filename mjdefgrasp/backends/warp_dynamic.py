@@ -89,6 +89,7 @@ class DirectionBatchReport:
   solver_iterations: per world, solver iterations summed over its running steps, shape (nworld,);
   mean_solver_iterations: per running world-step; batch_solver_iterations: the largest world's
   iterations summed over steps (what the batch's solve loop ran, see warp.SolverTally);
+  running_batch_solver_iterations: the same over the worlds still running at each step;
   peak_memory: device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU);
   solver: the constraint solver it ran."""
 
@@ -101,6 +102,7 @@ class DirectionBatchReport:
   solver_iterations: np.ndarray
   mean_solver_iterations: float
   batch_solver_iterations: int
+  running_batch_solver_iterations: int
   peak_memory: int
   solver: warp_backend.SolverMethod
 

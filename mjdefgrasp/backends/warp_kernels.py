@@ -613,8 +613,9 @@ def solver_tally_kernel(
   step_max: wp.array(dtype=int),
 ):
   """Per running world (phase != finished; pickup: WORLD_DONE, direction worlds: done flag 1):
-  counts its steps, those whose solve stopped at the iteration cap, and its iterations. Over every
-  world: the step's largest count, which is how long the batch's solve loop ran."""
+  counts its steps, those whose solve stopped at the iteration cap, and its iterations. The step's
+  largest count over every world (step_max[0]: how long the batch's solve loop ran) and over the
+  running worlds only (step_max[1]: what it would have run had the finished worlds cost nothing)."""
   w = wp.tid()
   niter = solver_niter[w]
   if phase[w] != finished:
@@ -622,14 +623,17 @@ def solver_tally_kernel(
     running_steps[w] = running_steps[w] + 1
     if niter >= iterations:
       saturated[w] = saturated[w] + 1
+    wp.atomic_max(step_max, 1, niter)
   wp.atomic_max(step_max, 0, niter)
 
 
 @wp.kernel
 def batch_tally_kernel(step_max: wp.array(dtype=int), batch_iterations: wp.array(dtype=int)):
-  """Adds the step's largest iteration count to the batch's total and clears it for the next step."""
-  batch_iterations[0] = batch_iterations[0] + step_max[0]
-  step_max[0] = 0
+  """Adds the step's largest iteration counts (all worlds, running worlds) to the batch's totals
+  and clears them for the next step."""
+  for k in range(2):
+    batch_iterations[k] = batch_iterations[k] + step_max[k]
+    step_max[k] = 0
 
 
 @wp.kernel

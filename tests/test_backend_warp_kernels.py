@@ -147,3 +147,44 @@ def test_fork_copies_each_source_world_state():
   np.testing.assert_array_equal(out.qpos.numpy(), qpos[[2, 2, 0, 1]])
   np.testing.assert_array_equal(out.qvel.numpy(), d.qvel.numpy()[[2, 2, 0, 1]])
   np.testing.assert_allclose(out.time.numpy(), [0.3, 0.3, 0.1, 0.2])
+
+
+def test_contact_filter_keeps_degenerate_contacts_out_of_the_solve():
+  # Two worlds of a box resting on a plane (four corner contacts each); real collision first,
+  # then one contact of world 1 gets a NaN point and another a zero normal, as float32 EPA
+  # returned them for an element lying flat on the platform.
+  import mujoco
+  import mujoco_warp as mjw
+
+  model = mujoco.MjModel.from_xml_string("""
+  <mujoco><worldbody><geom type="plane" size="1 1 0.1"/>
+    <body pos="0 0 0.0099"><freejoint/><geom type="box" size="0.02 0.02 0.01"/></body>
+  </worldbody></mujoco>""")
+  data = mujoco.MjData(model)
+  mujoco.mj_forward(model, data)
+  m = warp_backend.put_warp_model(model)
+  degenerate = warp_backend.install_contact_filter(m, 2)
+  d = mjw.put_data(model, data, nworld=2, nconmax=8, njmax=64)
+  mjw.forward(m, d)
+  nacon = int(d.nacon.numpy()[0])
+  assert nacon == 8 and degenerate.numpy().tolist() == [0, 0]  # finite contacts pass untouched
+  rows = d.nefc.numpy().copy()
+
+  worlds = d.contact.worldid.numpy()[:nacon]
+  bad = np.flatnonzero(worlds == 1)[:2]
+  pos, frame = d.contact.pos.numpy(), d.contact.frame.numpy()
+  pos[bad[0]] = np.nan
+  frame[bad[1], 0] = 0.0
+  d.contact.pos.assign(pos)
+  d.contact.frame.assign(frame)
+  m.callback.contactfilter(m, d)
+  constraint = d.contact.type.numpy()[:nacon] & int(warp_backend.ContactType.CONSTRAINT)
+  assert np.flatnonzero(constraint == 0).tolist() == sorted(bad.tolist())
+  assert degenerate.numpy().tolist() == [0, 2]
+  m.callback.contactfilter(m, d)  # already out of the solve: not counted twice
+  assert degenerate.numpy().tolist() == [0, 2]
+
+  from mujoco_warp._src import constraint as mjw_constraint
+  mjw_constraint.make_constraint(m, d)
+  # every contact has the same rows (condim 3, default cone): world 1 keeps 2 of its 4 contacts'
+  assert rows[0] == rows[1] > 0 and d.nefc.numpy().tolist() == [rows[0], rows[1] // 2]

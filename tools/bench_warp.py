@@ -358,7 +358,8 @@ def main() -> None:
                 f" ({time.perf_counter() - started:.1f} s into the battery); overflow re-runs {len(report.reruns)},"
                 f" worlds at the iteration cap {np.count_nonzero(report.saturated_steps)}; solver iterations per world-step"
                 f" {report.mean_solver_iterations:.0f}, per step of the batch {report.batch_solver_iterations / max(report.steps, 1):.0f}"
-                f" (of its running worlds {report.running_batch_solver_iterations / max(report.steps, 1):.0f})",
+                f" (of its running worlds {report.running_batch_solver_iterations / max(report.steps, 1):.0f});"
+                f" degenerate contacts kept out of the solve {int(report.degenerate_contacts.sum())}",
                 flush=True)
 
         results, runs, reports = warp_dynamic.run_battery_batch(
@@ -372,7 +373,8 @@ def main() -> None:
                     saturated_worlds=int(np.count_nonzero(rep.saturated_steps)), peak_memory_bytes=rep.peak_memory,
                     mean_solver_iterations=rep.mean_solver_iterations,
                     batch_solver_iterations_per_step=rep.batch_solver_iterations / max(rep.steps, 1),
-                    running_batch_solver_iterations_per_step=rep.running_batch_solver_iterations / max(rep.steps, 1))
+                    running_batch_solver_iterations_per_step=rep.running_batch_solver_iterations / max(rep.steps, 1),
+                    degenerate_contacts=int(rep.degenerate_contacts.sum()))
           for key, rep in reports.items()
         }
         entry.setdefault("battery", []).append(dict(

@@ -23,7 +23,9 @@ Buffers (contacts, constraint rows, CCD) are sized from the model and the settle
 (`buffer_sizes`); any overflow MuJoCo Warp flags is detected at the next chunk boundary and the
 whole batch is re-run with larger buffers (`BatchReport.reruns`), so contacts are never dropped
 silently. Solver-iteration saturation is counted per world (`PickupResult.solver_warnings`: steps
-at which the constraint solver stopped at `iterations`).
+at which the constraint solver stopped at `iterations`). A contact the float32 collider returns
+without a finite point or unit normal is kept out of the constraint solve and counted per world
+(`install_contact_filter`, `BatchReport.degenerate_contacts`).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import numpy as np
 import warp as wp
 
 import mujoco_warp as mjw
-from mujoco_warp._src.types import OverflowType
+from mujoco_warp._src.types import ContactType, OverflowType
 
 from mjdefgrasp.backends import mujoco_c
 from mjdefgrasp.backends import warp_kernels as kernels
@@ -130,7 +132,7 @@ def with_solver(model: mujoco.MjModel, solver: SolverMethod | str | None) -> muj
 def hashed_settings() -> dict:
   """The backend's own settings that change its results, for the config hash of a warp run or
   study: a resumed run never mixes grasps simulated under other settings."""
-  return {"ccd_tolerance": WARP_CCD_TOLERANCE}
+  return {"ccd_tolerance": WARP_CCD_TOLERANCE, "contact_filter": "degenerate contacts out of the solve"}
 
 
 def put_warp_model(model: mujoco.MjModel):
@@ -141,6 +143,35 @@ def put_warp_model(model: mujoco.MjModel):
   m.opt.warn_overflow = 0
   m.opt.ccd_tolerance.fill_(max(float(model.opt.ccd_tolerance), WARP_CCD_TOLERANCE))
   return m
+
+
+def install_contact_filter(m, nworld: int) -> wp.array:
+  """Installs MuJoCo Warp's contact-filter callback on `m` (one batch's Model); returns its count
+  of degenerate contacts per world, shape (nworld,), int, added to at every step.
+
+  Even above the WARP_CCD_TOLERANCE floor, float32 GJK/EPA now and then returns a box-against-
+  tetrahedron contact with a finite distance but a NaN point and a zero normal (an element face
+  or edge almost flat on the platform; seen on Warp's CPU device, the tests' 36-node box). One
+  such contact turns every constraint force of its world non-finite, and the world fails where
+  MuJoCo C holds the grasp. The callback runs after collision detection: such a contact gets no
+  constraint rows that step (its neighbours on the element still push), and the count says how
+  often a world needed it. Contacts are not otherwise touched.
+  """
+  degenerate = wp.zeros(nworld, dtype=int)
+  constraint_bit = int(ContactType.CONSTRAINT)
+  previous = m.callback.contactfilter
+
+  def contactfilter(m, d):
+    if previous is not None:
+      previous(m, d)
+    wp.launch(
+      kernels.degenerate_contacts_kernel, dim=d.naconmax,
+      inputs=[d.nacon, d.naconmax, d.contact.dist, d.contact.pos, d.contact.frame, d.contact.worldid, constraint_bit],
+      outputs=[d.contact.type, degenerate],
+    )
+
+  m.callback.contactfilter = contactfilter
+  return degenerate
 
 
 def solver_method(model: mujoco.MjModel) -> SolverMethod:
@@ -285,7 +316,9 @@ class BatchReport:
   worlds still running at each step (finished worlds are stepped on: the gap between the two is
   what they cost the loop); other_overflows:
   bitmask of non-buffer overflows seen (iterations, line search); peak_memory: device memory
-  high-water mark [bytes] (CUDA mempool; 0 on the CPU); solver: the constraint solver it ran.
+  high-water mark [bytes] (CUDA mempool; 0 on the CPU); solver: the constraint solver it ran;
+  degenerate_contacts: per world, contacts kept out of the solve for a non-finite point or normal,
+  summed over steps, shape (nworld,) (install_contact_filter).
   """
 
   nworld: int
@@ -302,6 +335,7 @@ class BatchReport:
   other_overflows: int
   peak_memory: int
   solver: SolverMethod
+  degenerate_contacts: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -518,6 +552,7 @@ def pickup_batch_steps(
     steps=batch.steps,
     wall_time=wall,
     **host["solver"],
+    degenerate_contacts=host["degenerate_contacts"],
     other_overflows=int(np.bitwise_or.reduce(host["overflow"]) & ~BUFFER_OVERFLOWS),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
   )
@@ -725,7 +760,8 @@ class HandDrive:
       inputs=[
         m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
         d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
-        d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms, self.flex_id, self.platform_geom,
+        d.contact.type, int(ContactType.CONSTRAINT), d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms,
+        self.flex_id, self.platform_geom,
       ],
       outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
     )
@@ -793,6 +829,7 @@ class _Batch:
         raise InputError(f"solver tolerance must be > 0, got {tolerance}")
       self.m.opt.tolerance.fill_(float(tolerance))
     warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
+    self.degenerate_contacts = install_contact_filter(self.m, n)
     self.d = put_batch(model, wgm.settled, n, sizes)
     poses_world = poses_mesh.copy()
     poses_world[:, :3] += gm.offset
@@ -986,7 +1023,7 @@ class _Batch:
       kernels.capture_contact_points_kernel, dim=d.naconmax,
       inputs=[
         flag, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.worldid,
-        self.finger_geoms, self.wgm.grasp.flex_id,
+        d.contact.type, int(ContactType.CONSTRAINT), self.finger_geoms, self.wgm.grasp.flex_id,
       ],
       outputs=[sz["count"], sz["points"]],
     )
@@ -1046,6 +1083,7 @@ class _Batch:
     for key, snap in self.snap.items():
       out.update({f"{key}_{k}": v.numpy().astype(np.float64) for k, v in snap.items()})
     out["solver"] = self.solver.summary()
+    out["degenerate_contacts"] = self.degenerate_contacts.numpy()
     out["overflow"] = self.d.overflow.numpy()
     out["poses_world"] = self.poses_world
     if self.squeezed is not None:

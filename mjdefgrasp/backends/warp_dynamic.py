@@ -91,7 +91,9 @@ class DirectionBatchReport:
   iterations summed over steps (what the batch's solve loop ran, see warp.SolverTally);
   running_batch_solver_iterations: the same over the worlds still running at each step;
   peak_memory: device memory high-water mark of the process [bytes] (CUDA mempool; 0 on the CPU);
-  solver: the constraint solver it ran."""
+  solver: the constraint solver it ran; degenerate_contacts: per world, contacts kept out of the
+  solve for a non-finite point or normal, summed over steps, shape (nworld,)
+  (warp.install_contact_filter)."""
 
   nworld: int
   steps: int
@@ -105,6 +107,7 @@ class DirectionBatchReport:
   running_batch_solver_iterations: int
   peak_memory: int
   solver: warp_backend.SolverMethod
+  degenerate_contacts: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -206,6 +209,7 @@ class _DirectionBatch:
     if tolerance is not None:
       self.m.opt.tolerance.fill_(float(tolerance))
     warp_passive.install_warp_passive(self.m, cmodel, gm.material, flex_name=FLEX_NAME)
+    self.degenerate_contacts = warp_backend.install_contact_filter(self.m, n)
     # per-world finger locks: eq_data batched over worlds
     eq_data = np.tile(cmodel.eq_data[None], (n, 1, 1))
     finger_q = np.array([f.finger_positions for f in forks])[grasp_of]
@@ -397,6 +401,7 @@ def direction_batch_steps(
     nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall,
     **batch.solver.summary(),
     peak_memory=int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0,
+    degenerate_contacts=batch.degenerate_contacts.numpy(),
   )
   return results, report
 

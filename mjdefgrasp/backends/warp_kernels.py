@@ -303,6 +303,36 @@ def _is_finger(geom: int, finger_geoms: wp.array2d(dtype=int), f: int) -> bool:
 
 
 @wp.kernel
+def degenerate_contacts_kernel(
+  nacon: wp.array(dtype=int),
+  naconmax: int,
+  contact_dist: wp.array(dtype=float),
+  contact_pos: wp.array(dtype=wp.vec3),
+  contact_frame: wp.array(dtype=wp.mat33),
+  contact_worldid: wp.array(dtype=int),
+  constraint_bit: int,
+  # in/out
+  contact_type: wp.array(dtype=int),
+  degenerate: wp.array(dtype=int),
+):
+  """One thread per contact slot: a constraint contact without a finite distance, point and unit
+  normal loses its constraint bit (MuJoCo Warp then builds no rows for it) and is counted for its
+  world. Such a contact would turn every constraint force of its world non-finite."""
+  c = wp.tid()
+  if c >= wp.min(nacon[0], naconmax):
+    return
+  kind = contact_type[c]
+  if (kind & constraint_bit) == 0:
+    return
+  frame = contact_frame[c]
+  normal = wp.vec3(frame[0, 0], frame[0, 1], frame[0, 2])
+  if wp.isfinite(contact_dist[c]) and wp.isfinite(contact_pos[c]) and wp.isfinite(frame) and wp.length(normal) > 0.5:
+    return
+  contact_type[c] = kind - constraint_bit
+  wp.atomic_add(degenerate, contact_worldid[c], 1)
+
+
+@wp.kernel
 def finger_contacts_kernel(
   opt_cone: int,
   nacon: wp.array(dtype=int),
@@ -316,6 +346,8 @@ def finger_contacts_kernel(
   contact_efc_address: wp.array2d(dtype=int),
   contact_adhesion: wp.array(dtype=float),
   contact_worldid: wp.array(dtype=int),
+  contact_type: wp.array(dtype=int),
+  constraint_bit: int,
   efc_force: wp.array2d(dtype=float),
   njmax: int,
   xmat: wp.array2d(dtype=wp.mat33),
@@ -338,6 +370,8 @@ def finger_contacts_kernel(
   flex = contact_flex[c]
   if geom[0] == platform_geom or geom[1] == platform_geom:
     on_platform[w] = 1
+  if (contact_type[c] & constraint_bit) == 0:  # no force, and its point may not be finite
+    return
   on_object0 = flex[0] == object_flex
   on_object1 = flex[1] == object_flex
   if not (on_object0 or on_object1):
@@ -576,6 +610,8 @@ def capture_contact_points_kernel(
   contact_flex: wp.array(dtype=wp.vec2i),
   contact_pos: wp.array(dtype=wp.vec3),
   contact_worldid: wp.array(dtype=int),
+  contact_type: wp.array(dtype=int),
+  constraint_bit: int,
   finger_geoms: wp.array2d(dtype=int),
   object_flex: int,
   # out (count zeroed before the one capture of each world)
@@ -588,7 +624,7 @@ def capture_contact_points_kernel(
   if c >= wp.min(nacon[0], naconmax):
     return
   w = contact_worldid[c]
-  if flag[w] == 0:
+  if flag[w] == 0 or (contact_type[c] & constraint_bit) == 0:
     return
   geom = contact_geom[c]
   flex = contact_flex[c]

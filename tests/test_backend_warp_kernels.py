@@ -1,12 +1,16 @@
-"""The Warp controller kernels equal the NumPy controllers the MuJoCo C backend runs."""
+"""The Warp controller kernels equal the NumPy controllers the MuJoCo C backend runs; the contact
+filter keeps degenerate contacts out of the solve."""
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 wp = pytest.importorskip("warp")
-pytest.importorskip("mujoco_warp")
+mjw = pytest.importorskip("mujoco_warp")
+
+from mujoco_warp._src import constraint as mjw_constraint  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_kernels as kernels  # noqa: E402
@@ -153,9 +157,6 @@ def test_contact_filter_keeps_degenerate_contacts_out_of_the_solve():
   # Two worlds of a box resting on a plane (four corner contacts each); real collision first,
   # then one contact of world 1 gets a NaN point and another a zero normal, as float32 EPA
   # returned them for an element lying flat on the platform.
-  import mujoco
-  import mujoco_warp as mjw
-
   model = mujoco.MjModel.from_xml_string("""
   <mujoco><worldbody><geom type="plane" size="1 1 0.1"/>
     <body pos="0 0 0.0099"><freejoint/><geom type="box" size="0.02 0.02 0.01"/></body>
@@ -184,7 +185,6 @@ def test_contact_filter_keeps_degenerate_contacts_out_of_the_solve():
   m.callback.contactfilter(m, d)  # already out of the solve: not counted twice
   assert degenerate.numpy().tolist() == [0, 2]
 
-  from mujoco_warp._src import constraint as mjw_constraint
   mjw_constraint.make_constraint(m, d)
-  # every contact has the same rows (condim 3, default cone): world 1 keeps 2 of its 4 contacts'
+  # every contact has the same rows (condim 3, default cone): world 1 keeps those of 2 of its 4 contacts
   assert rows[0] == rows[1] > 0 and d.nefc.numpy().tolist() == [rows[0], rows[1] // 2]

@@ -66,6 +66,21 @@ def test_concurrent_batteries_match_each_battery_alone(units):
   assert alone[0][0][0].deformation_max != alone[1][0][0].deformation_max
 
 
+def test_read_on_stream_reads_what_numpy_reads():
+  import warp as wp
+
+  rng = np.random.default_rng(0)
+  with wp.ScopedDevice("cpu"):
+    for values, dtype in ((rng.integers(0, 1 << 20, (3, 5)).astype(np.int32), int), (rng.normal(size=(4, 2, 3)).astype(np.float32), wp.vec3)):
+      array = wp.array(values, dtype=dtype)
+      read = warp_backend.read_on_stream(array)
+      assert read.dtype == values.dtype and read.shape == values.shape
+      np.testing.assert_array_equal(read, values)
+      values[...] = 0  # a copy, not a view of the device array
+      array.zero_()
+      assert np.any(read != 0)
+
+
 def test_a_failing_battery_stops_the_others(units):
   def broken():
     yield

@@ -428,9 +428,12 @@ def run_concurrently(
   Each loop in turn runs to its next yield (it has just launched a chunk) and hands on, so one
   loop's host checks and setup overlap the others' chunks on the device. On CUDA each loop has its
   own stream, entered around each of its turns (no stream scope spans a yield), so kernels of
-  different loops may run side by side; their host reads go through the legacy default stream,
-  which waits for every stream, so a round of turns ends once all its chunks have. On Warp's CPU
-  device the loops simply alternate. on_done(k, value) is called as loop k ends, so a caller can
+  different loops may run side by side. A loop's per-chunk host checks read on its own stream
+  (read_on_stream), so they wait for its chunk only; a read through `.numpy()` (the legacy
+  default stream, which waits for every stream) would wait for the chunk the loop before it had
+  just launched, and the chunks would run one after another. Reads through `.numpy()` remain
+  where a batch is set up and read out, once per batch. On Warp's CPU device the loops simply
+  alternate. on_done(k, value) is called as loop k ends, so a caller can
   save what finished; an exception in any loop ends them all. A batch report's wall time and
   peak memory then count the whole card's, shared with the other loops.
   """
@@ -452,6 +455,16 @@ def run_concurrently(
         if on_done is not None:
           on_done(k, values[k])
   return values
+
+
+def read_on_stream(array: wp.array) -> np.ndarray:
+  """`array`'s values on the host, copied on the current stream of its device once that stream's
+  work is done: unlike `array.numpy()`, it does not wait for the device's other streams."""
+  host = wp.empty(array.shape, dtype=array.dtype, device="cpu")
+  wp.copy(host, array)  # on the source device's current stream (Warp's rule for device-to-host copies)
+  if array.device.is_cuda:
+    wp.synchronize_stream(array.device.stream)
+  return host.numpy()
 
 
 def run_pickup_batch(
@@ -1066,10 +1079,10 @@ class _Batch:
         self._chunk(chunk_steps)
       self.steps += chunk_steps
       yield
-      overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+      overflow = int(np.bitwise_or.reduce(read_on_stream(self.d.overflow)))
       if overflow & BUFFER_OVERFLOWS:
         return overflow
-      finished = self.ev["world_phase"].numpy() == kernels.WORLD_DONE
+      finished = read_on_stream(self.ev["world_phase"]) == kernels.WORLD_DONE
       advance(bar, int(np.count_nonzero(finished)))
       if np.all(finished):
         return overflow

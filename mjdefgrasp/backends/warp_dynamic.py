@@ -320,10 +320,10 @@ class _DirectionBatch:
           self._step()
       self.steps += chunk
       yield
-      overflow = int(np.bitwise_or.reduce(self.d.overflow.numpy()))
+      overflow = int(np.bitwise_or.reduce(warp_backend.read_on_stream(self.d.overflow)))
       if overflow & warp_backend.BUFFER_OVERFLOWS:
         return overflow
-      done = self.done.numpy() != 0
+      done = warp_backend.read_on_stream(self.done) != 0
       warp_backend.advance(bar, int(np.count_nonzero(done)))
       if np.all(done):
         break

@@ -142,8 +142,9 @@ class StudyConfig:
       phases overlap.
     moduli_per_call: Warp: up to this many of an object's moduli run in one ``evaluate`` call,
       their batteries side by side on the card, one CUDA stream each (None: all of them). The
-      kernels of one process overlap without MPS; each call holds its units' models in GPU memory
-      at once. MuJoCo C runs one modulus per call.
+      kernels of one process may overlap without MPS (a first H200 measurement found no speed-up,
+      before the per-chunk reads stopped waiting for every stream; README); each call holds its
+      units' models in GPU memory at once. MuJoCo C runs one modulus per call.
   """
 
   objects: tuple[ObjectSpec, ...]

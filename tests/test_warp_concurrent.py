@@ -14,6 +14,7 @@ from mjdefgrasp.protocol.dynamic import DynamicConfig
 from mjdefgrasp.scene.build import build_scene
 
 pytest.importorskip("mujoco_warp")
+wp = pytest.importorskip("warp")
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
@@ -67,8 +68,6 @@ def test_concurrent_batteries_match_each_battery_alone(units):
 
 
 def test_read_on_stream_reads_what_numpy_reads():
-  import warp as wp
-
   rng = np.random.default_rng(0)
   with wp.ScopedDevice("cpu"):
     for values, dtype in ((rng.integers(0, 1 << 20, (3, 5)).astype(np.int32), int), (rng.normal(size=(4, 2, 3)).astype(np.float32), wp.vec3)):
@@ -76,7 +75,7 @@ def test_read_on_stream_reads_what_numpy_reads():
       read = warp_backend.read_on_stream(array)
       assert read.dtype == values.dtype and read.shape == values.shape
       np.testing.assert_array_equal(read, values)
-      values[...] = 0  # a copy, not a view of the device array
+      values[...] = 0  # the result is a copy: neither the source nor the device array shows through
       array.zero_()
       assert np.any(read != 0)
 

@@ -66,6 +66,9 @@ from mjdefgrasp.scene.load import load_spec
 
 PickupResult = mujoco_c.PickupResult
 
+# The bit of a contact's type that gives it constraint rows: the contact filter clears it, and the
+# kernels that read contacts skip a contact without it.
+CONSTRAINT_BIT = int(ContactType.CONSTRAINT)
 # Overflows a larger buffer cures (the batch is re-run); the others are reported.
 BUFFER_OVERFLOWS = (
   OverflowType.NEFC | OverflowType.NJMAX_NNZ | OverflowType.BROADPHASE | OverflowType.NARROWPHASE | OverflowType.CCD
@@ -158,7 +161,6 @@ def install_contact_filter(m, nworld: int) -> wp.array:
   often a world needed it. Contacts are not otherwise touched.
   """
   degenerate = wp.zeros(nworld, dtype=int)
-  constraint_bit = int(ContactType.CONSTRAINT)
   previous = m.callback.contactfilter
 
   def contactfilter(m, d):
@@ -166,7 +168,7 @@ def install_contact_filter(m, nworld: int) -> wp.array:
       previous(m, d)
     wp.launch(
       kernels.degenerate_contacts_kernel, dim=d.naconmax,
-      inputs=[d.nacon, d.naconmax, d.contact.dist, d.contact.pos, d.contact.frame, d.contact.worldid, constraint_bit],
+      inputs=[d.nacon, d.naconmax, d.contact.dist, d.contact.pos, d.contact.frame, d.contact.worldid, CONSTRAINT_BIT],
       outputs=[d.contact.type, degenerate],
     )
 
@@ -773,7 +775,7 @@ class HandDrive:
       inputs=[
         m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
         d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
-        d.contact.type, int(ContactType.CONSTRAINT), d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms,
+        d.contact.type, CONSTRAINT_BIT, d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms,
         self.flex_id, self.platform_geom,
       ],
       outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
@@ -1036,7 +1038,7 @@ class _Batch:
       kernels.capture_contact_points_kernel, dim=d.naconmax,
       inputs=[
         flag, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.worldid,
-        d.contact.type, int(ContactType.CONSTRAINT), self.finger_geoms, self.wgm.grasp.flex_id,
+        d.contact.type, CONSTRAINT_BIT, self.finger_geoms, self.wgm.grasp.flex_id,
       ],
       outputs=[sz["count"], sz["points"]],
     )

@@ -34,6 +34,7 @@ from mjdefgrasp.tetra.mesher import TetraConfig
 
 
 class Test(enum.Enum):
+  __test__ = False  # a test module that imports this enum would otherwise have pytest try to collect it
   PICKUP = "pickup"
   REORIENT = "reorient"
   LINEAR = "linear"

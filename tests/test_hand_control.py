@@ -47,6 +47,14 @@ def test_rotations_round_trip():
   np.testing.assert_allclose(rotations.to_matrix(q[0]).ravel(), mat, atol=1e-12)
 
 
+@pytest.mark.parametrize("shapes", [((3,), (3,)), ((5, 3), (5, 3)), ((5, 3), (1, 3)), ((3,), (4, 5, 3))])
+def test_cross_is_numpys_to_the_bit(shapes):
+  # The controllers use rotations.cross for speed; their results must not move by one ulp.
+  rng = np.random.default_rng(1)
+  a, b = (rng.normal(size=s) * 10.0 ** rng.integers(-6, 6, size=s) for s in shapes)
+  np.testing.assert_array_equal(rotations.cross(a, b), np.cross(a, b))
+
+
 TRAJECTORIES = {
   "rotation": lambda t: trajectory.rotate_about_axis(
     t, pose0=POSE, axis=[1, 1, 0], pivot=[0.13, -0.03, 0.26], angular_speed=3.0, max_angle=np.pi,

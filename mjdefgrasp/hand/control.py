@@ -147,9 +147,9 @@ def hand_control(
   alpha = target.angular_acceleration + kp_ang * rot_error + kd_ang * (target.angular_velocity - omega)
   c = inertia.com_offset
   mass = inertia.mass[:, None]
-  force = mass * (acc + np.cross(alpha, c) + np.cross(omega, np.cross(omega, c)))
+  force = mass * (acc + rotations.cross(alpha, c) + rotations.cross(omega, rotations.cross(omega, c)))
   i_omega = np.einsum("wij,wj->wi", inertia.inertia, omega)
-  torque = np.cross(c, force) + np.einsum("wij,wj->wi", inertia.inertia, alpha) + np.cross(omega, i_omega)
+  torque = rotations.cross(c, force) + np.einsum("wij,wj->wi", inertia.inertia, alpha) + rotations.cross(omega, i_omega)
   return np.concatenate([force, torque], axis=-1)
 
 

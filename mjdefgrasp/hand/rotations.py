@@ -1,4 +1,10 @@
-"""Quaternion helpers (w, x, y, z, MuJoCo's order), vectorized over leading axes."""
+"""Quaternion helpers (w, x, y, z, MuJoCo's order) and the 3-vector cross product, vectorized over
+leading axes.
+
+The per-step controllers call these on arrays of one or a few rows, where NumPy's generic helpers
+(np.cross, np.moveaxis) cost more than the arithmetic; components are read by indexing instead.
+The arithmetic, and so every result, is the same as theirs to the bit.
+"""
 
 from __future__ import annotations
 
@@ -9,14 +15,23 @@ _SMALL_ANGLE = 1e-12  # below this |rotation vector| [rad] the series limits are
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
   """Hamilton product a ⊗ b, shapes (..., 4)."""
-  aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-  bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+  a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+  aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+  bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
   return np.stack([
     aw * bw - ax * bx - ay * by - az * bz,
     aw * bx + ax * bw + ay * bz - az * by,
     aw * by - ax * bz + ay * bw + az * bx,
     aw * bz + ax * by - ay * bx + az * bw,
   ], axis=-1)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+  """a × b for shapes (..., 3) that broadcast, as np.cross computes it."""
+  a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+  ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+  bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+  return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def conj(q: np.ndarray) -> np.ndarray:
@@ -30,7 +45,8 @@ def normalize(q: np.ndarray) -> np.ndarray:
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
   """Rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
-  w, x, y, z = np.moveaxis(normalize(q), -1, 0)
+  q = normalize(q)
+  w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
   return np.stack([
     np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),

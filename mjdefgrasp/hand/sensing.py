@@ -34,6 +34,12 @@ class FingerContacts:
   in_contact: np.ndarray
 
 
+def _member(ids: np.ndarray, of: np.ndarray) -> np.ndarray:
+  """np.isin(ids, of) for the few ids of a finger or rigid object; np.isin's sort costs more than
+  this comparison at every step of every grasp."""
+  return (ids[..., None] == np.asarray(of).reshape(-1)).any(axis=-1)
+
+
 def contacts_per_finger(
   *,
   contact_geom: np.ndarray,
@@ -62,12 +68,12 @@ def contacts_per_finger(
   if object_flex is not None:
     on_object = np.asarray(contact_flex).reshape(-1, 2) == object_flex
   else:
-    on_object = np.isin(geom, object_geoms)
+    on_object = _member(geom, object_geoms)
   frame = np.asarray(contact_frame, dtype=float).reshape(-1, 3, 3)
   world_force = np.einsum("cji,cj->ci", frame, np.asarray(contact_force, dtype=float)[:, :3])
   forces, points, counts = np.zeros(2), [], np.zeros(2, dtype=int)
   for f in range(2):
-    finger_side = np.isin(geom, finger_geoms[f])
+    finger_side = _member(geom, finger_geoms[f])
     # A contact counts when one side is this finger and the other the object; the force on the
     # object is +force if the finger is side 0, −force if it is side 1.
     as_first = finger_side[:, 0] & on_object[:, 1]

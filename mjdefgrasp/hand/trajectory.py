@@ -91,9 +91,9 @@ def rotation_about_point(pose0, axis, pivot, theta, theta_dot, theta_ddot) -> Ha
   return HandTarget(
     position=pivot + r,
     quat=rotations.normalize(rotations.mul(spin, pose0[:, 3:])),
-    linear_velocity=np.cross(omega, r),
+    linear_velocity=rotations.cross(omega, r),
     angular_velocity=omega,
-    linear_acceleration=np.cross(alpha, r) + np.cross(omega, np.cross(omega, r)),
+    linear_acceleration=rotations.cross(alpha, r) + rotations.cross(omega, rotations.cross(omega, r)),
     angular_acceleration=alpha,
   )
 

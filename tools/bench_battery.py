@@ -1,11 +1,14 @@
 """Wall time of the grasp battery on MuJoCo C, this machine: pickup alone and all four tests.
 
-  python tools/bench_battery.py [--object prism] [--young 2e5] [--grasps 50] [--measure 2] [--jobs N] [--json PATH]
+  python tools/bench_battery.py [--object prism] [--young 2e5] [--grasps 50] [--measure 2] [--jobs N]
+                                [--phases-only] [--json PATH]
 
 Runs `--measure` sampled grasps for real, one process per core (pickup; then the full battery),
 and prints simulated seconds per wall second, the per-grasp wall time of each phase (squeeze +
-pickup, each dynamic test's 16 directions) and the wall time for `--grasps` grasps: measured when
-`--measure` equals `--grasps`, otherwise projected from the measured grasps (labelled as such).
+pickup, each dynamic test's 16 directions) with the share of it spent inside mj_step (the rest is
+the host side: controllers, contact sensing, recording), and the wall time for `--grasps` grasps:
+measured when `--measure` equals `--grasps`, otherwise projected from the measured grasps
+(labelled as such). `--phases-only` stops after the one-process phase shares.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import pathlib
 import tempfile
 import time
 
+import mujoco
 import numpy as np
 
 from mjdefgrasp import Material
@@ -28,6 +32,30 @@ from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene.build import build_scene
 
 
+class _StepClock:
+  """Wall time spent inside mujoco.mj_step while active (the backend looks mj_step up on the
+  module at each call, so wrapping the module attribute sees every step)."""
+
+  def __init__(self):
+    self.seconds = 0.0
+    self._step = mujoco.mj_step
+
+  def __enter__(self):
+    def timed(model, data, *rest):
+      started = time.perf_counter()
+      try:
+        return self._step(model, data, *rest)
+      finally:
+        self.seconds += time.perf_counter() - started
+
+    mujoco.mj_step = timed
+    return self
+
+  def __exit__(self, *exc):
+    mujoco.mj_step = self._step
+    return False
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__)
   parser.add_argument("--object", default="prism")
@@ -35,6 +63,7 @@ def main() -> None:
   parser.add_argument("--grasps", type=int, default=50, help="battery size to report")
   parser.add_argument("--measure", type=int, default=2, help="grasps actually simulated")
   parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+  parser.add_argument("--phases-only", action="store_true", help="only the one-process phase shares")
   parser.add_argument("--json", default=None)
   args = parser.parse_args()
 
@@ -46,30 +75,43 @@ def main() -> None:
 
   # Phase shares from one grasp, single process.
   gm = mujoco_c.prepare(build_scene(obj, Material(young=args.young)), ProtocolConfig())
-  phases = {}
+  phases, in_step = {}, {}
   measured_directions = False
   for i in range(len(grasps)):
     started = time.perf_counter()
-    result, fork_acc, fork_rot = mujoco_c.run_grasp(gm, grasps.poses[i], pickup=True, acceleration_fork=True, reorient_fork=True)
+    with _StepClock() as clock:
+      result, fork_acc, fork_rot = mujoco_c.run_grasp(gm, grasps.poses[i], pickup=True, acceleration_fork=True, reorient_fork=True)
     phases.setdefault("squeeze+pickup+forks", []).append(time.perf_counter() - started)
+    in_step.setdefault("squeeze+pickup+forks", []).append(clock.seconds)
     phases.setdefault("sim_seconds_pickup", []).append(result.sim_time)
     if fork_acc is None or fork_rot is None or measured_directions:
       continue
     measured_directions = True  # one grasp's directions suffice for the shares
     for test, fork in ((DynamicTest.REORIENT, fork_rot), (DynamicTest.LINEAR, fork_acc), (DynamicTest.ANGULAR, fork_acc)):
       started = time.perf_counter()
-      sim = sum(mujoco_c.run_direction(gm, fork, test, k, dynamic=DynamicConfig()).sim_time for k in range(NUM_DIRECTIONS))
+      with _StepClock() as clock:
+        sim = sum(mujoco_c.run_direction(gm, fork, test, k, dynamic=DynamicConfig()).sim_time for k in range(NUM_DIRECTIONS))
       phases.setdefault(test.value, []).append(time.perf_counter() - started)
+      in_step.setdefault(test.value, []).append(clock.seconds)
       phases.setdefault(f"sim_seconds_{test.value}", []).append(sim)
   wall = {k: float(np.mean(v)) for k, v in phases.items() if not k.startswith("sim_")}
+  stepping = {k: float(np.mean(v)) for k, v in in_step.items()}
   sim = {k[len("sim_seconds_"):]: float(np.mean(v)) for k, v in phases.items() if k.startswith("sim_")}
   total = sum(wall.values())
   print(f"{args.object} ({obj.tet.num_nodes} nodes), E = {args.young:g} Pa, one grasp, one process:")
   for name, seconds in wall.items():
-    print(f"  {name:22s} {seconds:7.1f} s wall  ({100 * seconds / total:4.1f} %)")
+    print(f"  {name:22s} {seconds:7.1f} s wall  ({100 * seconds / total:4.1f} %), {100 * stepping[name] / seconds:4.1f} % of it in mj_step")
   sim_total = sum(sim.values())
-  print(f"  simulated {sim_total:.2f} s in {total:.1f} s: {sim_total / total:.3f} simulated s per wall s")
-  figures.update(one_grasp_phase_seconds=wall, one_grasp_sim_seconds=sim, sim_per_wall=sim_total / total)
+  step_total = sum(stepping.values())
+  print(f"  simulated {sim_total:.2f} s in {total:.1f} s: {sim_total / total:.3f} simulated s per wall s;"
+        f" {100 * step_total / total:.1f} % in mj_step, {total - step_total:.1f} s on the host side")
+  figures.update(
+    one_grasp_phase_seconds=wall, one_grasp_mj_step_seconds=stepping, one_grasp_sim_seconds=sim, sim_per_wall=sim_total / total,
+  )
+  if args.phases_only:
+    if args.json:
+      pathlib.Path(args.json).write_text(json.dumps(figures, indent=2))
+    return
 
   for label, tests in (("pickup", "pickup"), ("battery", "pickup,reorient,linear,angular")):
     with tempfile.TemporaryDirectory() as tmp:

@@ -108,12 +108,8 @@ def main() -> None:
   figures.update(
     one_grasp_phase_seconds=wall, one_grasp_mj_step_seconds=stepping, one_grasp_sim_seconds=sim, sim_per_wall=sim_total / total,
   )
-  if args.phases_only:
-    if args.json:
-      pathlib.Path(args.json).write_text(json.dumps(figures, indent=2))
-    return
-
-  for label, tests in (("pickup", "pickup"), ("battery", "pickup,reorient,linear,angular")):
+  whole_runs = () if args.phases_only else (("pickup", "pickup"), ("battery", "pickup,reorient,linear,angular"))
+  for label, tests in whole_runs:
     with tempfile.TemporaryDirectory() as tmp:
       started = time.perf_counter()
       evaluate(args.object, young=args.young, grasps=grasps, tests=tests, out=pathlib.Path(tmp), jobs=args.jobs, progress=False)

@@ -98,6 +98,9 @@ def flask() -> trimesh.Trimesh:
 def cylinder() -> trimesh.Trimesh:
   mesh = trimesh.creation.cylinder(radius=0.02, height=0.10, sections=_SECTIONS)
   mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0)))  # lying along x
+  # That leaves an edge between two facets lowest, off which the cylinder rolls while it settles;
+  # half a facet about its axis puts a facet down (tools/settle_motion.py).
+  mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / _SECTIONS, (1, 0, 0)))
   return mesh
 
 

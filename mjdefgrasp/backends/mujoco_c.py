@@ -23,8 +23,9 @@ from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.features import GraspFeatures, grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
+from mjdefgrasp.protocol import settle as settle_law
 from mjdefgrasp.protocol import squeeze as squeeze_law
-from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig, SettleConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration, slip_force
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
@@ -45,7 +46,8 @@ class GraspModel:
   model: compiled scene with the hand; hand: its ids; material, reference: the object's material
   and tetrahedral mesh in the mesh frame; offset: mesh → world [m], shape (3,); mass [kg];
   target_force: F_p [N]; settled_state: mj_getState (INTEGRATION) after settling;
-  pre_contact_positions: settled node positions, world [m], shape (n, 3).
+  pre_contact_positions: settled node positions, world [m], shape (n, 3); settle: how the object
+  moved on the platform while it settled (tools/settle_motion.py prints it).
   """
 
   model: mujoco.MjModel
@@ -63,6 +65,7 @@ class GraspModel:
   settled_state: np.ndarray
   pre_contact_positions: np.ndarray
   protocol: ProtocolConfig
+  settle: settle_law.SettleMotion
 
 
 def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
@@ -77,9 +80,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
   data = mujoco.MjData(model)
   data.ctrl[ids.finger_actuators] = 0.0
   mujoco.mj_forward(model, data)
-  settle_steps = int(round(protocol.settle.time / model.opt.timestep))
-  for _ in range(settle_steps):
-    mujoco.mj_step(model, data)
+  settle = _settle(model, data, scene, protocol.settle, rigid_body=object_body)
   state = np.empty(mujoco.mj_stateSize(model, _STATE))
   mujoco.mj_getState(model, data, state, _STATE)
   gravity = float(np.linalg.norm(model.opt.gravity))
@@ -101,8 +102,25 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
     settled_state=state,
     pre_contact_positions=np.zeros(0),
     protocol=protocol,
+    settle=settle,
   )
   return dataclasses.replace(gm, pre_contact_positions=node_positions(gm, data))
+
+
+def _settle(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene, config: SettleConfig, *, rigid_body: int) -> settle_law.SettleMotion:
+  """Steps the object onto the platform for config.time [s]; returns how it moved meanwhile."""
+  steps = int(round(config.time / model.opt.timestep))
+
+  def nodes() -> np.ndarray:
+    return _object_nodes(data, rigid_body=rigid_body, reference=scene.object.tet.nodes)
+
+  placed = previous = nodes()
+  for _ in range(steps):
+    previous = nodes()
+    mujoco.mj_step(model, data)
+  settled = nodes()
+  speed = settle_law.node_speed(previous, settled, model.opt.timestep) if steps else 0.0
+  return settle_law.settle_motion(placed, settled, time=data.time, speed=speed)
 
 
 def object_com(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:
@@ -114,11 +132,15 @@ def object_com(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:
 
 def node_positions(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:
   """Object node positions, world [m], shape (n, 3); a rigid object carries its mesh nodes along."""
-  if gm.object_geoms is None:
+  return _object_nodes(data, rigid_body=gm.object_body, reference=gm.reference.nodes)
+
+
+def _object_nodes(data: mujoco.MjData, *, rigid_body: int, reference: np.ndarray) -> np.ndarray:
+  """The flex's vertices, or the reference nodes [m] (n, 3) carried by rigid_body (>= 0)."""
+  if rigid_body < 0:
     return data.flexvert_xpos.copy()
-  rotation = data.xmat[gm.object_body].reshape(3, 3)
-  body_origin = data.xpos[gm.object_body]
-  return gm.reference.nodes @ rotation.T + body_origin
+  rotation = data.xmat[rigid_body].reshape(3, 3)
+  return reference @ rotation.T + data.xpos[rigid_body]
 
 
 @dataclasses.dataclass(kw_only=True)

@@ -1,0 +1,75 @@
+"""How the object moves on the platform while it settles (protocol.settle, GraspModel.settle)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.material import Material
+from mjdefgrasp.mesh.source import load_object
+from mjdefgrasp.protocol import settle
+from mjdefgrasp.protocol.config import ProtocolConfig
+from mjdefgrasp.scene.build import build_scene
+
+
+def _cloud(seed=0):
+  return np.random.default_rng(seed).uniform(-0.03, 0.03, size=(200, 3)) + [0.0, 0.0, 0.03]
+
+
+def _turned(nodes, angle, axis):
+  axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+  k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+  rotation = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+  centre = nodes.mean(axis=0)
+  return (nodes - centre) @ rotation.T + centre
+
+
+@pytest.mark.parametrize("degrees", [0.0, 0.05, 3.0, 90.0, 179.0])
+def test_motion_is_the_rigid_turn_and_the_horizontal_slide(degrees):
+  placed = _cloud()
+  moved = _turned(placed, math.radians(degrees), (1.0, 2.0, 0.5)) + [0.002, -0.001, -0.004]
+  motion = settle.settle_motion(placed, moved, time=0.3, speed=0.01)
+  assert motion.turn == pytest.approx(math.radians(degrees), abs=1e-7)
+  assert motion.slide == pytest.approx(math.hypot(0.002, 0.001), abs=1e-12)  # sinking is not sliding
+  assert (motion.time, motion.speed) == (0.3, 0.01)
+
+
+def test_node_speed_and_a_diverged_settle():
+  placed = _cloud(2)
+  later = placed.copy()
+  later[7] += [0.0, 3e-5, 4e-5]
+  assert settle.node_speed(placed, later, 1e-3) == pytest.approx(0.05)
+  later[3, 1] = np.nan
+  motion = settle.settle_motion(placed, later, time=0.4, speed=np.nan)
+  assert math.isnan(motion.turn) and math.isnan(motion.slide)
+
+
+@pytest.fixture(scope="module")
+def capsule_on_its_end(tmp_path_factory):
+  # a capsule standing on one rounded end: its centre of mass above the end's centre of curvature
+  path = tmp_path_factory.mktemp("capsule") / "capsule.stl"
+  trimesh.creation.capsule(height=0.05, radius=0.018, count=[24, 24]).export(path)
+  return path
+
+
+@pytest.mark.parametrize(
+  "name, young, rests",
+  [("prism", 2e5, True), ("cylinder", 2e5, True), ("cylinder", 2e6, True), ("capsule", 2e5, False)],
+)
+def test_prepare_records_how_the_object_settled(name, young, rests, capsule_on_its_end):
+  obj = load_object(capsule_on_its_end if name == "capsule" else name)
+  gm = mujoco_c.prepare(build_scene(obj, Material(young=young)), ProtocolConfig())
+  motion = gm.settle
+  print(f"{name} E={young:g} Pa: turned {math.degrees(motion.turn):.2f} deg, slid {1e3 * motion.slide:.2f} mm"
+        f" in {motion.time:g} s, nodes at {motion.speed:.3f} m/s")
+  assert motion.time == pytest.approx(ProtocolConfig().settle.time)
+  again = settle.settle_motion(obj.tet.nodes + gm.offset, gm.pre_contact_positions, time=motion.time, speed=motion.speed)
+  assert again.turn == pytest.approx(motion.turn, rel=1e-6, abs=1e-9)
+  assert again.slide == pytest.approx(motion.slide, rel=1e-6, abs=1e-9)
+  # resting: well under 1° and 1 mm (the shipped cylinder lies on a facet, not on the edge between
+  # two, off which it rolled 4-10° in the settle); toppling: several degrees already
+  assert (motion.turn < math.radians(1.0) and motion.slide < 1e-3) == rests

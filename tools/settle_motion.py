@@ -1,0 +1,94 @@
+"""How each object moves on the platform while it settles, and where its simulated mass sits.
+
+Grasp poses reach the world through a translation only, so an object that rolls or topples while
+it settles is grasped where its poses were not sampled. For each object (default: the nine
+primitives) and Young's modulus (default: the paper's four) this prints
+
+- the motion over the protocol's settle (`ProtocolConfig().settle.time`, `GraspModel.settle`):
+  the rigid turn [deg], the horizontal slide [mm] and the largest node speed at its end [m/s];
+- the same motion, from where the object was placed, after `--longer` more seconds with the hand
+  still parked: where the object goes if it is left alone;
+
+and once per object the offset of the flex's centre of mass from the volume centroid of its
+tetrahedra [mm]: MuJoCo's flexcomp `mass` gives every vertex the same share, so the simulated
+mass follows the node density, not the volume.
+
+  python tools/settle_motion.py [OBJECT ...] [--young 2e4 2e5 2e6 2e9] [--longer 1.7] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+
+import mujoco
+import numpy as np
+
+from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.material import PAPER_MODULI, Material
+from mjdefgrasp.mesh import primitives
+from mjdefgrasp.mesh.source import load_object
+from mjdefgrasp.protocol import settle
+from mjdefgrasp.protocol.config import ProtocolConfig
+from mjdefgrasp.scene.build import build_scene
+from mjdefgrasp.tetra.tetmesh import TetMesh
+
+
+def mass_offset(tet: TetMesh) -> np.ndarray:
+  """Equal-vertex-mass centre minus the volume centroid of the tetrahedra [m], shape (3,)."""
+  corners = tet.nodes[tet.tets]
+  edges = corners[:, 1:] - corners[:, :1]
+  volumes = np.abs(np.linalg.det(edges)) / 6.0
+  centroid = (corners.mean(axis=1) * volumes[:, None]).sum(axis=0) / volumes.sum()
+  return tet.nodes.mean(axis=0) - centroid
+
+
+def left_alone(gm: mujoco_c.GraspModel, seconds: float) -> settle.SettleMotion:
+  """The motion from where the object was placed after `seconds` more [s] from the settled state."""
+  data = mujoco.MjData(gm.model)
+  mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco_c._STATE)
+  mujoco.mj_forward(gm.model, data)
+  placed = gm.reference.nodes + gm.offset
+  previous = mujoco_c.node_positions(gm, data)
+  for _ in range(int(round(seconds / gm.model.opt.timestep))):
+    previous = mujoco_c.node_positions(gm, data)
+    mujoco.mj_step(gm.model, data)
+  current = mujoco_c.node_positions(gm, data)
+  speed = settle.node_speed(previous, current, gm.model.opt.timestep)
+  return settle.settle_motion(placed, current, time=data.time, speed=speed)
+
+
+def _text(motion: settle.SettleMotion) -> str:
+  return (f"turned {math.degrees(motion.turn):6.2f} deg, slid {1e3 * motion.slide:6.2f} mm,"
+          f" nodes at {motion.speed:.3f} m/s")
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("objects", nargs="*", help="primitive names or mesh files (default: the nine primitives)")
+  parser.add_argument("--young", type=float, nargs="+", default=list(PAPER_MODULI), help="Young's moduli [Pa]")
+  parser.add_argument("--longer", type=float, default=1.7, help="further settling after the protocol's [s]")
+  parser.add_argument("--json", type=pathlib.Path, default=None, help="also write the figures here")
+  args = parser.parse_args()
+  protocol = ProtocolConfig()
+  rows = []
+  for name in args.objects or list(primitives.PRIMITIVES):
+    obj = load_object(name)
+    offset = mass_offset(obj.tet)
+    print(f"{obj.name}: {obj.tet.num_nodes} nodes; equal-vertex-mass centre minus volume centroid"
+          f" {np.round(1e3 * offset, 2).tolist()} mm (|{1e3 * np.linalg.norm(offset):.2f}| mm)", flush=True)
+    for young in args.young:
+      gm = mujoco_c.prepare(build_scene(obj, Material(young=young)), protocol)
+      later = left_alone(gm, args.longer)
+      print(f"  E={young:<6g} Pa  after {gm.settle.time:.1f} s: {_text(gm.settle)};"
+            f"  after {later.time:.1f} s: {_text(later)}", flush=True)
+      rows.append({"object": obj.name, "young": young, "mass_offset_m": offset.tolist(),
+                   "settle": vars(gm.settle), "left_alone": vars(later)})
+  if args.json is not None:
+    args.json.write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+  main()

@@ -37,12 +37,10 @@ from mjdefgrasp.tetra.tetmesh import TetMesh
 
 
 def mass_offset(tet: TetMesh) -> np.ndarray:
-  """Equal-vertex-mass centre minus the volume centroid of the tetrahedra [m], shape (3,)."""
-  corners = tet.nodes[tet.tets]
-  edges = corners[:, 1:] - corners[:, :1]
-  volumes = np.abs(np.linalg.det(edges)) / 6.0
-  centroid = (corners.mean(axis=1) * volumes[:, None]).sum(axis=0) / volumes.sum()
-  return tet.nodes.mean(axis=0) - centroid
+  """Equal-vertex-mass centre minus the volume centroid of the tetrahedra [m], shape (3,) (a node's
+  quarter share of each incident element puts the centre at the volume centroid)."""
+  share = tet.lumped_node_volumes()
+  return tet.nodes.mean(axis=0) - share @ tet.nodes / share.sum()
 
 
 def left_alone(gm: mujoco_c.GraspModel, seconds: float) -> settle.SettleMotion:

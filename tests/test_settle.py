@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.hand import rotations
 from mjdefgrasp.material import Material
 from mjdefgrasp.mesh.source import load_object
 from mjdefgrasp.protocol import settle
@@ -22,8 +23,7 @@ def _cloud(seed=0):
 
 def _turned(nodes, angle, axis):
   axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-  k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-  rotation = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+  rotation = rotations.to_matrix(rotations.from_rotvec(angle * axis))
   centre = nodes.mean(axis=0)
   return (nodes - centre) @ rotation.T + centre
 

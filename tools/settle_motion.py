@@ -48,14 +48,10 @@ def left_alone(gm: mujoco_c.GraspModel, seconds: float) -> settle.SettleMotion:
   data = mujoco.MjData(gm.model)
   mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco_c._STATE)
   mujoco.mj_forward(gm.model, data)
-  placed = gm.reference.nodes + gm.offset
-  previous = mujoco_c.node_positions(gm, data)
-  for _ in range(int(round(seconds / gm.model.opt.timestep))):
-    previous = mujoco_c.node_positions(gm, data)
-    mujoco.mj_step(gm.model, data)
-  current = mujoco_c.node_positions(gm, data)
-  speed = settle.node_speed(previous, current, gm.model.opt.timestep)
-  return settle.settle_motion(placed, current, time=data.time, speed=speed)
+  steps = int(round(seconds / gm.model.opt.timestep))
+  return mujoco_c.step_measuring_motion(
+    gm.model, data, steps, placed=gm.reference.nodes + gm.offset, nodes=lambda: mujoco_c.node_positions(gm, data)
+  )
 
 
 def _text(motion: settle.SettleMotion) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import time as wallclock
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -109,18 +110,26 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
 
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene, config: SettleConfig, *, rigid_body: int) -> settle_law.SettleMotion:
   """Steps the object onto the platform for config.time [s]; returns how it moved meanwhile."""
-  steps = int(round(config.time / model.opt.timestep))
 
   def nodes() -> np.ndarray:
     return _object_nodes(data, rigid_body=rigid_body, reference=scene.object.tet.nodes)
 
-  placed = previous = nodes()
+  steps = int(round(config.time / model.opt.timestep))
+  return step_measuring_motion(model, data, steps, placed=nodes(), nodes=nodes)
+
+
+def step_measuring_motion(
+  model: mujoco.MjModel, data: mujoco.MjData, steps: int, *, placed: np.ndarray, nodes: Callable[[], np.ndarray]
+) -> settle_law.SettleMotion:
+  """Steps `steps` times with no control; returns the object's motion from `placed` (node
+  positions, world [m], shape (n, 3)) to where `nodes()` then puts them, and their last speed."""
+  previous = nodes()
   for _ in range(steps):
     previous = nodes()
     mujoco.mj_step(model, data)
-  settled = nodes()
-  speed = settle_law.node_speed(previous, settled, model.opt.timestep) if steps else 0.0
-  return settle_law.settle_motion(placed, settled, time=data.time, speed=speed)
+  current = nodes()
+  speed = settle_law.node_speed(previous, current, model.opt.timestep) if steps else 0.0
+  return settle_law.settle_motion(placed, current, time=data.time, speed=speed)
 
 
 def object_com(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:

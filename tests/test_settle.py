@@ -50,9 +50,13 @@ def test_node_speed_and_a_diverged_settle():
 
 @pytest.fixture(scope="module")
 def capsule_on_its_end(tmp_path_factory):
-  # a capsule standing on one rounded end: its centre of mass above the end's centre of curvature
+  # A capsule standing on one rounded end: its centre of mass above the end's centre of curvature.
+  # Upright, how soon it falls depends on the asymmetry of each fresh fTetWild mesh (one CI run's
+  # turned 0.8° in the settle); tilted 5°, its weight acts 2 mm off the support from the start.
   path = tmp_path_factory.mktemp("capsule") / "capsule.stl"
-  trimesh.creation.capsule(height=0.05, radius=0.018, count=[24, 24]).export(path)
+  capsule = trimesh.creation.capsule(height=0.05, radius=0.018, count=[24, 24])
+  capsule.apply_transform(trimesh.transformations.rotation_matrix(math.radians(5.0), (1.0, 0.0, 0.0)))
+  capsule.export(path)
   return path
 
 

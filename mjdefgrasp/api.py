@@ -30,6 +30,7 @@ from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene import rigid
 from mjdefgrasp.scene.build import Scene, SceneConfig, build_scene
+from mjdefgrasp.scene.load import NODE_MASS_MODEL
 from mjdefgrasp.tetra.mesher import TetraConfig
 
 
@@ -294,6 +295,7 @@ def evaluate(
     "backend": backend,
     "poses": hashlib.sha256(np.ascontiguousarray(grasp_set.poses).tobytes()).hexdigest(),
     "mesh": hashlib.sha256(np.ascontiguousarray(obj.tet.nodes).tobytes()).hexdigest(),
+    "node_mass": NODE_MASS_MODEL,
   }
   if backend == "warp":
     from mjdefgrasp.backends import warp as warp_backend

@@ -71,8 +71,8 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path, capsys):
   16 directions per dynamic test; one reorientation angle at twice the speed keeps Warp's CPU
   device to a few minutes; the per-test physics parity is in test_backend_warp_dynamic.py. Both
   backends run the same 50-iteration solver cap. Measured (C, Warp; the test prints them):
-  linear_instability 46.4, 46.4 m/s²; angular_instability 642.0, 641.1 rad/s²;
-  deformation_controllability 0.291, 0.256 mm.
+  linear_instability 46.5, 46.4 m/s²; angular_instability 635.0, 635.6 rad/s²;
+  deformation_controllability 0.270, 0.273 mm.
   """
   import h5py
 

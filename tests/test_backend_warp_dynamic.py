@@ -196,6 +196,17 @@ def _c_slip_force(prepared, pose):
   return mujoco_c.reorient_force(mujoco_c.GraspRun.resume(gm, run.snapshot()), DYNAMIC), run
 
 
+def _c_slip_force_range(run, steps=10):
+  """C's F_slip [N] over the `steps` steps after its F_p convergence, min and max: on this coarse box
+  the finger contact patch flickers from one step to the next (grasp 0 alternates 4.34 and 3.99 N
+  with the flex's lumped vertex masses; pytest -s prints it)."""
+  forces = []
+  for _ in range(steps):
+    run.step(run.contacts())
+    forces.append(mujoco_c.reorient_force(mujoco_c.GraspRun.resume(run.gm, run.snapshot()), DYNAMIC))
+  return min(forces), max(forces)
+
+
 def test_squeezed_capture_gives_mujoco_c_slip_force(prepared, reorient_forks):
   _, outcome, _ = reorient_forks
   squeezed, gm = outcome.squeezed, prepared.grasp
@@ -207,13 +218,15 @@ def test_squeezed_capture_gives_mujoco_c_slip_force(prepared, reorient_forks):
     assert squeezed.time[w] == pytest.approx(c_run.data.time, abs=0.01)
     w_force = slip_force(
       contact_points=squeezed.contact_points[w],
-      object_com=outcome.results[w].arrays["positions_at_force"].mean(axis=0) + gm.offset,
+      object_com=mujoco_c.centre_of_mass(gm, outcome.results[w].arrays["positions_at_force"]) + gm.offset,
       closing_axis=squeezed.closing_axis[w], mass=gm.mass, gravity=float(np.linalg.norm(gm.model.opt.gravity)),
       friction=gm.material.friction, target_force=gm.target_force, config=DYNAMIC.reorient,
     )
-    print(f"grasp {w}: F_slip C {c_force:.4f} N, Warp {w_force:.4f} N; contact points {len(squeezed.contact_points[w])}")
+    low, high = _c_slip_force_range(c_run)
+    print(f"grasp {w}: F_slip C {c_force:.4f} N ({low:.4f}-{high:.4f} N over the next 10 ms), Warp {w_force:.4f} N;"
+          f" contact points {len(squeezed.contact_points[w])}")
     assert w_force > gm.target_force  # the raised squeeze is a real raise on this box
-    assert w_force == pytest.approx(c_force, rel=0.05)
+    assert 0.95 * min(low, c_force) <= w_force <= 1.05 * max(high, c_force)
   assert len(squeezed.contact_points[2]) == 0 and np.isnan(squeezed.time[2])  # the miss never squeezed
 
 

@@ -42,7 +42,14 @@ def test_primitive_volume_mass_and_quality(primitive):
   model = load_model(scene)
   flex_mass = model.body_subtreemass[0] - model.body_mass[model.body("platform").id]
   expected = material.density * primitive.tet.volume
-  assert flex_mass == pytest.approx(expected, rel=0.01)
+  assert flex_mass == pytest.approx(expected, rel=1e-8)  # the XML carries 9 digits
+  # lumped vertex masses put the simulated centre of mass at the tetrahedra's volume centroid
+  # (flexcomp's equal shares put it 0.14 mm (spheroid) to 17 mm (cone) off it)
+  node_mass = model.body_mass[model.flex_vertbodyid]
+  volumes = primitive.tet.signed_volumes
+  centroid = volumes @ primitive.tet.nodes[primitive.tet.tets].mean(axis=1) / volumes.sum()
+  assert np.abs(node_mass @ primitive.tet.nodes / node_mass.sum() - centroid).max() < 1e-9
+  assert np.all(node_mass > 0)
   assert model.nflex == 1 and model.flex_dim[0] == 3
   assert model.nflexvert == primitive.tet.num_nodes
 
@@ -93,10 +100,15 @@ def test_scene_file_round_trip(tmp_path):
   assert info.object_name == "prism"
   spec = load_spec(path)
   assert spec.flexes[0].elastic3d == 1, "Neo-Hookean is applied through MjSpec on load"
-  # and the plain MuJoCo loader opens the file too
+  lumped = spec.compile()
+  share = obj.tet.lumped_node_volumes()
+  np.testing.assert_allclose(lumped.body_mass[lumped.flex_vertbodyid], 900 * share, rtol=1e-6)  # node positions: 9 digits
+  # and the plain MuJoCo loader opens the file too, with flexcomp's equal vertex masses
   model = mujoco.MjModel.from_xml_path(str(path))
   assert model.nflexvert == obj.tet.num_nodes
   assert model.flex_damping[0] == pytest.approx(material.damping)
+  assert np.ptp(model.body_mass[model.flex_vertbodyid]) == 0.0
+  assert model.body_mass[model.flex_vertbodyid].sum() == pytest.approx(900 * share.sum(), rel=1e-8)
 
 
 def test_large_mesh_goes_to_gmsh_side_file(tmp_path):
@@ -132,12 +144,13 @@ def test_object_settles_on_platform(young):
   model = load_model(build_scene(obj, Material(young=young)))
   data = mujoco.MjData(model)
   mujoco.mj_forward(model, data)
-  com0 = data.flexvert_xpos.mean(axis=0).copy()
+  node_mass = model.body_mass[model.flex_vertbodyid]
+  com0 = node_mass @ data.flexvert_xpos / node_mass.sum()
   steps = int(round(1.0 / model.opt.timestep))
   for _ in range(steps):
     mujoco.mj_step(model, data)
   assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.flexvert_xpos))
-  assert np.linalg.norm(data.flexvert_xpos.mean(axis=0) - com0) < 5e-3
+  assert np.linalg.norm(node_mass @ data.flexvert_xpos / node_mass.sum() - com0) < 5e-3
   # resting, not falling: on the platform (within the contact softness) and nearly still
   assert data.flexvert_xpos[:, 2].min() > -2e-3
   assert np.abs(data.qvel).max() < 0.05

@@ -9,9 +9,10 @@ primitives) and Young's modulus (default: the paper's four) this prints
 - the same motion, from where the object was placed, after `--longer` more seconds with the hand
   still parked: where the object goes if it is left alone;
 
-and once per object the offset of the flex's centre of mass from the volume centroid of its
-tetrahedra [mm]: MuJoCo's flexcomp `mass` gives every vertex the same share, so the simulated
-mass follows the node density, not the volume.
+and the offset of the flex's centre of mass from the volume centroid of its tetrahedra [mm], as
+simulated (lumped vertex masses, `scene.load.lump_node_masses`: zero to rounding) and, once per
+object, as MuJoCo's flexcomp `mass` alone would put it (every vertex the same share, so the mass
+follows fTetWild's node density, not the volume).
 
   python tools/settle_motion.py [OBJECT ...] [--young 2e4 2e5 2e6 2e9] [--longer 1.7] [--json FILE]
 """
@@ -36,11 +37,13 @@ from mjdefgrasp.scene.build import build_scene
 from mjdefgrasp.tetra.tetmesh import TetMesh
 
 
-def mass_offset(tet: TetMesh) -> np.ndarray:
-  """Equal-vertex-mass centre minus the volume centroid of the tetrahedra [m], shape (3,) (a node's
-  quarter share of each incident element puts the centre at the volume centroid)."""
+def mass_offset(tet: TetMesh, node_mass: np.ndarray | None = None) -> np.ndarray:
+  """Centre of `node_mass` [kg] (n,) (default: equal shares) minus the volume centroid of the
+  tetrahedra [m], shape (3,) (a node's quarter share of each incident element puts the centre at
+  the volume centroid)."""
   share = tet.lumped_node_volumes()
-  return tet.nodes.mean(axis=0) - share @ tet.nodes / share.sum()
+  weights = np.ones(tet.num_nodes) if node_mass is None else node_mass
+  return weights @ tet.nodes / weights.sum() - share @ tet.nodes / share.sum()
 
 
 def left_alone(gm: mujoco_c.GraspModel, seconds: float) -> settle.SettleMotion:
@@ -71,14 +74,17 @@ def main() -> None:
   for name in args.objects or list(primitives.PRIMITIVES):
     obj = load_object(name)
     offset = mass_offset(obj.tet)
-    print(f"{obj.name}: {obj.tet.num_nodes} nodes; equal-vertex-mass centre minus volume centroid"
+    print(f"{obj.name}: {obj.tet.num_nodes} nodes; flexcomp's equal-vertex-mass centre minus volume centroid"
           f" {np.round(1e3 * offset, 2).tolist()} mm (|{1e3 * np.linalg.norm(offset):.2f}| mm)", flush=True)
     for young in args.young:
       gm = mujoco_c.prepare(build_scene(obj, Material(young=young)), protocol)
       later = left_alone(gm, args.longer)
+      simulated = mass_offset(obj.tet, gm.node_mass)
       print(f"  E={young:<6g} Pa  after {gm.settle.time:.1f} s: {_text(gm.settle)};"
-            f"  after {later.time:.1f} s: {_text(later)}", flush=True)
-      rows.append({"object": obj.name, "young": young, "mass_offset_m": offset.tolist(),
+            f"  after {later.time:.1f} s: {_text(later)};"
+            f"  simulated centre of mass off the centroid by {1e3 * np.linalg.norm(simulated):.1e} mm", flush=True)
+      rows.append({"object": obj.name, "young": young, "equal_share_mass_offset_m": offset.tolist(),
+                   "simulated_mass_offset_m": simulated.tolist(),
                    "settle": vars(gm.settle), "left_alone": vars(later)})
   if args.json is not None:
     args.json.write_text(json.dumps(rows, indent=1) + "\n")

@@ -48,7 +48,8 @@ class GraspModel:
   and tetrahedral mesh in the mesh frame; offset: mesh → world [m], shape (3,); mass [kg];
   target_force: F_p [N]; settled_state: mj_getState (INTEGRATION) after settling;
   pre_contact_positions: settled node positions, world [m], shape (n, 3); settle: how the object
-  moved on the platform while it settled (tools/settle_motion.py prints it).
+  moved on the platform while it settled (tools/settle_motion.py prints it); node_mass: the flex's
+  lumped vertex masses [kg], shape (n,) (`scene.load.lump_node_masses`; empty for a rigid object).
   """
 
   model: mujoco.MjModel
@@ -67,6 +68,7 @@ class GraspModel:
   pre_contact_positions: np.ndarray
   protocol: ProtocolConfig
   settle: settle_law.SettleMotion
+  node_mass: np.ndarray
 
 
 def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
@@ -104,6 +106,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
     pre_contact_positions=np.zeros(0),
     protocol=protocol,
     settle=settle,
+    node_mass=np.zeros(0) if rigid else model.body_mass[model.flex_vertbodyid].copy(),
   )
   return dataclasses.replace(gm, pre_contact_positions=node_positions(gm, data))
 
@@ -133,10 +136,15 @@ def step_measuring_motion(
 
 
 def object_com(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:
-  """Object centre of mass, world [m], shape (3,) (flex vertices carry equal masses)."""
+  """Object centre of mass, world [m], shape (3,)."""
   if gm.object_geoms is None:
-    return data.flexvert_xpos.mean(axis=0)
+    return centre_of_mass(gm, data.flexvert_xpos)
   return data.xipos[gm.object_body].copy()
+
+
+def centre_of_mass(gm: GraspModel, nodes: np.ndarray) -> np.ndarray:
+  """Mass-weighted mean of flex node positions [m], shape (..., n, 3) → (..., 3)."""
+  return np.einsum("n,...ni->...i", gm.node_mass, nodes) / gm.node_mass.sum()
 
 
 def node_positions(gm: GraspModel, data: mujoco.MjData) -> np.ndarray:

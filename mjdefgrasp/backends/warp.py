@@ -618,7 +618,7 @@ def _fork(wgm: WarpGraspModel, host: dict, w: int) -> mujoco_c.Fork | None:
   return mujoco_c.Fork(
     state=state,
     hand_pose=host["poses_world"][w].copy(),
-    object_com=host["fork_snap_nodes"][w].mean(axis=0),
+    object_com=mujoco_c.centre_of_mass(gm, host["fork_snap_nodes"][w]),
     fingertip_midpoint=tips.mean(axis=0),
     finger_positions=host["fork_snap_finger_q"][w].copy(),
   )
@@ -1120,9 +1120,9 @@ _REASONS = {
 }
 
 
-def _object_on_pads(rotation: np.ndarray, pads: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+def _object_on_pads(rotation: np.ndarray, pads: np.ndarray, com: np.ndarray) -> np.ndarray:
   """As mujoco_c._object_on_pads: object COM relative to the pads' midpoint, pad plane [m], (2,)."""
-  return (rotation.T @ (nodes.mean(axis=0) - pads.mean(axis=0)))[1:]
+  return (rotation.T @ (com - pads.mean(axis=0)))[1:]
 
 
 def _result(wgm: WarpGraspModel, host: dict, w: int, wall_share: float) -> PickupResult:
@@ -1174,7 +1174,7 @@ def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResul
     # the device keeps each finger's contact count and point sum: count copies of the mean give
     # grasp_features the same centre and count as the individual points
     contact_points=[np.repeat(centres[f][None], counts[f], axis=0) for f in range(2)],
-    object_com=at_force.mean(axis=0),
+    object_com=mujoco_c.centre_of_mass(gm, at_force),
     hand_rotation=rotation,
     distal_edge_centres=distal,
     contact_separation=float(host["sq_contact_separation"][w]),
@@ -1190,8 +1190,9 @@ def _fill_end(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResult)
   result.pickup_success = float(host["ev_held"][w])
   under_gravity = host["end_nodes"][w]
   if host["ev_lift_captured"][w]:
-    relative0 = _object_on_pads(host["lift_rotation"][w], host["lift_pads"][w], host["lift_nodes"][w])
-    relative = _object_on_pads(host["end_rotation"][w], host["end_pads"][w], under_gravity)
+    com0, com = mujoco_c.centre_of_mass(gm, host["lift_nodes"][w]), mujoco_c.centre_of_mass(gm, under_gravity)
+    relative0 = _object_on_pads(host["lift_rotation"][w], host["lift_pads"][w], com0)
+    relative = _object_on_pads(host["end_rotation"][w], host["end_pads"][w], com)
     result.pickup_slip = float(np.linalg.norm(relative - relative0))
   gravity = stress_summary(gm.material, gm.reference, under_gravity)
   result.arrays.update(

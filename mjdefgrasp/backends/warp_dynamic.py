@@ -481,7 +481,7 @@ def reorient_fork_steps(
   f_slip = np.array([
     slip_force(
       contact_points=sq.contact_points[w],
-      object_com=outcome.results[w].arrays["positions_at_force"].mean(axis=0) + gm.offset,
+      object_com=mujoco_c.centre_of_mass(gm, outcome.results[w].arrays["positions_at_force"]) + gm.offset,
       closing_axis=sq.closing_axis[w],
       mass=gm.mass, gravity=gravity, friction=gm.material.friction, target_force=gm.target_force,
       config=dynamic.reorient,

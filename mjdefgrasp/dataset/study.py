@@ -49,6 +49,7 @@ from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
 from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.dynamic import DynamicConfig
+from mjdefgrasp.scene.load import NODE_MASS_MODEL
 
 TABLE_DIR = "table"
 UNITS_DIR = "units"
@@ -430,6 +431,7 @@ def config_hash(config: StudyConfig) -> str:
     "backend": config.backend.value,
     "protocol": dataclasses.asdict(config.protocol),
     "dynamic": dataclasses.asdict(config.dynamic),
+    "node_mass": NODE_MASS_MODEL,
   }
   if config.backend is Backend.WARP:
     from mjdefgrasp.backends import warp as warp_backend

@@ -12,6 +12,7 @@ from mjdefgrasp import elasticity
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
+from mjdefgrasp.tetra.tetmesh import TetMesh
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -27,7 +28,8 @@ class SceneInfo:
 
 
 def load_spec(source: str | pathlib.Path | Scene) -> mujoco.MjSpec:
-  """An MjSpec of the scene with MjSpec-only material settings (Neo-Hookean) applied."""
+  """An MjSpec of the scene with the settings MJCF cannot carry applied: the flex's lumped node
+  masses (`lump_node_masses`) and Neo-Hookean's material switch."""
   if isinstance(source, Scene):
     spec = mujoco.MjSpec.from_string(source.xml, assets=source.assets)
   else:
@@ -40,8 +42,41 @@ def load_spec(source: str | pathlib.Path | Scene) -> mujoco.MjSpec:
       raise InputError(f"{path}: not a loadable MJCF scene ({str(exc).splitlines()[0]})") from exc
   info = scene_info(spec)
   if info.material.model is not ElasticModel.RIGID:
+    lump_node_masses(spec, flex_name=FLEX_NAME)
     elasticity.apply_to_spec(spec, info.material, flex_name=FLEX_NAME)
   return spec
+
+
+# Part of every run's and study's config hash: results simulated with flexcomp's equal vertex
+# masses (before lump_node_masses) are never resumed into a run that lumps them.
+NODE_MASS_MODEL = "lumped by tetrahedron volume"
+
+
+def lump_node_masses(spec: mujoco.MjSpec, *, flex_name: str) -> np.ndarray:
+  """Gives each vertex body of a 3D flex a quarter of the mass of every incident tetrahedron.
+
+  flexcomp's `mass` gives every vertex the same share, which puts the centre of mass at the mean
+  of the nodes: wherever the mesher placed nodes densely (up to 17 mm off the volume centroid on
+  the cone primitive), and round objects roll until that point is lowest. Lumping keeps the total
+  and puts the centre of mass at the volume centroid of the tetrahedra. Each body's rotational
+  inertia (flexcomp's, from the vertex radius) is scaled with its mass. Returns the node masses
+  [kg], shape (n,), in the flex's vertex order.
+  """
+  flex = next((f for f in spec.flexes if f.name == flex_name), None)
+  if flex is None or flex.dim != 3:
+    raise InputError(f"the scene has no 3D flex named {flex_name!r}")
+  bodies = [spec.body(flex.vertbody[i]) for i in range(len(flex.vertbody))]
+  if any(body is None or body.parent.name != bodies[0].parent.name for body in bodies):
+    # Positions are read in the parent's frame; one frame for all is what flexcomp builds.
+    raise InputError(f"flex {flex_name!r}: its vertex bodies do not share one parent body")
+  mesh = TetMesh(np.array([body.pos for body in bodies]), np.asarray(flex.elem, dtype=np.int64).reshape(-1, 4))
+  equal = np.array([body.mass for body in bodies])
+  share = mesh.lumped_node_volumes()
+  masses = equal.sum() * share / share.sum()
+  for body, mass, old in zip(bodies, masses, equal):
+    body.inertia = body.inertia * (mass / old)
+    body.mass = mass
+  return masses
 
 
 def load_model(source: str | pathlib.Path | Scene) -> mujoco.MjModel:

@@ -6,6 +6,7 @@ build/plugin and copies the library next to the Python modules of a source check
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -25,8 +26,13 @@ def main() -> int:
   )
   subprocess.run(["cmake", "--build", str(build_dir), "-j2"], check=True)
   built = build_dir / _plugin.LIBRARY_NAME
-  shutil.copy2(built, _plugin.library_path())
-  print(f"installed {_plugin.library_path()}")
+  target = _plugin.library_path()
+  # This process has the old library mapped (importing mjdefgrasp registers the plugin): writing
+  # over it in place crashed the interpreter at exit, so the new one arrives under a new inode.
+  staged = target.with_name(target.name + ".new")
+  shutil.copy2(built, staged)
+  os.replace(staged, target)
+  print(f"installed {target}")
   return 0
 
 

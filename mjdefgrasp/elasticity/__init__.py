@@ -19,7 +19,7 @@ from mjdefgrasp.elasticity.constitutive import (
     reference_shape,
     strain_energy,
 )
-from mjdefgrasp.elasticity.mjcf import apply_to_spec, extension_xml, flexcomp_children_xml, instance_name
+from mjdefgrasp.elasticity.mjcf import apply_to_spec, extension_xml, find_flex, flexcomp_children_xml, instance_name
 
 __all__ = [
     "PLUGIN_NAME",
@@ -31,6 +31,7 @@ __all__ = [
     "element_stress",
     "ensure_registered",
     "extension_xml",
+    "find_flex",
     "flexcomp_children_xml",
     "instance_name",
     "is_available",

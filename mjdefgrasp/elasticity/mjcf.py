@@ -48,7 +48,7 @@ def extension_xml(material: Material, *, flex_name: str) -> str:
   )
 
 
-def _find_flex(spec: mujoco.MjSpec, flex_name: str):
+def find_flex(spec: mujoco.MjSpec, flex_name: str):
   for flex in spec.flexes:
     if flex.name == flex_name:
       return flex
@@ -58,6 +58,6 @@ def _find_flex(spec: mujoco.MjSpec, flex_name: str):
 def apply_to_spec(spec: mujoco.MjSpec, material: Material, *, flex_name: str) -> None:
   """MjSpec-only settings of a material: Neo-Hookean's elastic3d switch; no-op otherwise."""
   if material.model is ElasticModel.NEOHOOKEAN:
-    _find_flex(spec, flex_name).elastic3d = ELASTIC3D_NEOHOOKEAN
+    find_flex(spec, flex_name).elastic3d = ELASTIC3D_NEOHOOKEAN
   elif material.model in (ElasticModel.COROTATIONAL, ElasticModel.STVK):
-    _find_flex(spec, flex_name).elastic3d = ELASTIC3D_STVK
+    find_flex(spec, flex_name).elastic3d = ELASTIC3D_STVK

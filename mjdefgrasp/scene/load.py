@@ -62,9 +62,9 @@ def lump_node_masses(spec: mujoco.MjSpec, *, flex_name: str) -> np.ndarray:
   inertia (flexcomp's, from the vertex radius) is scaled with its mass. Returns the node masses
   [kg], shape (n,), in the flex's vertex order.
   """
-  flex = next((f for f in spec.flexes if f.name == flex_name), None)
-  if flex is None or flex.dim != 3:
-    raise InputError(f"the scene has no 3D flex named {flex_name!r}")
+  flex = elasticity.find_flex(spec, flex_name)
+  if flex.dim != 3:
+    raise InputError(f"flex {flex_name!r} is {flex.dim}D, not a tetrahedral mesh")
   bodies = [spec.body(flex.vertbody[i]) for i in range(len(flex.vertbody))]
   if any(body is None or body.parent.name != bodies[0].parent.name for body in bodies):
     # Positions are read in the parent's frame; one frame for all is what flexcomp builds.

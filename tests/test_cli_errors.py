@@ -129,3 +129,15 @@ def test_bad_warp_solver_setting(tmp_path, capsys, option, value):
   assert code == 2
   assert len(err) == 1 and option in err[0], err
   assert not (tmp_path / "out" / "results.parquet").exists()
+
+
+def test_object_that_topples_on_the_platform_one_line_exit_2(tmp_path, capsys):
+  # A capsule standing tilted on a rounded end falls over while it settles (tests/test_settle.py).
+  capsule = trimesh.creation.capsule(height=0.05, radius=0.018, count=[16, 16])
+  capsule.apply_transform(trimesh.transformations.rotation_matrix(np.radians(5.0), (1.0, 0.0, 0.0)))
+  path = _write(tmp_path / "capsule.stl", capsule)
+  out = tmp_path / "out"
+  code, err = _run(capsys, ["eval", path, "--grasps", "1", "--tests", "pickup", "--out", str(out), "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and "turned" in err[0] and "pose it rests in" in err[0], err
+  assert not list(out.rglob("*.parquet"))

@@ -4,8 +4,10 @@ Grasp poses reach the world through a translation only, so an object that rolls 
 it settles is grasped where its poses were not sampled. For each object (default: the nine
 primitives) and Young's modulus (default: the paper's four) this prints
 
-- the motion over the protocol's settle (`ProtocolConfig().settle.time`, `GraspModel.settle`):
-  the rigid turn [deg], the horizontal slide [mm] and the largest node speed at its end [m/s];
+- the motion over the protocol's settle (`ProtocolConfig().settle`, `GraspModel.settle`): the
+  rigid turn [deg], the horizontal slide [mm] and the largest node speed at its end [m/s]; where
+  the settle check refuses the object (`protocol.settle.refusal`: toppled, rolled away or still
+  moving), its message, and the motion over the settling time alone;
 - the same motion, from where the object was placed, after `--longer` more seconds with the hand
   still parked: where the object goes if it is left alone;
 
@@ -28,11 +30,12 @@ import mujoco
 import numpy as np
 
 from mjdefgrasp.backends import mujoco_c
+from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import PAPER_MODULI, Material
 from mjdefgrasp.mesh import primitives
 from mjdefgrasp.mesh.source import load_object
 from mjdefgrasp.protocol import settle
-from mjdefgrasp.protocol.config import ProtocolConfig
+from mjdefgrasp.protocol.config import ProtocolConfig, SettleConfig
 from mjdefgrasp.scene.build import build_scene
 from mjdefgrasp.tetra.tetmesh import TetMesh
 
@@ -44,6 +47,10 @@ def mass_offset(tet: TetMesh, node_mass: np.ndarray | None = None) -> np.ndarray
   share = tet.lumped_node_volumes()
   weights = np.ones(tet.num_nodes) if node_mass is None else node_mass
   return weights @ tet.nodes / weights.sum() - share @ tet.nodes / share.sum()
+
+
+# The settle over its time alone, refused for nothing: the motion of an object the check refuses.
+UNCHECKED = ProtocolConfig(settle=SettleConfig(max_speed=math.inf, max_turn=math.inf, max_slide=math.inf))
 
 
 def left_alone(gm: mujoco_c.GraspModel, seconds: float) -> settle.SettleMotion:
@@ -77,15 +84,20 @@ def main() -> None:
     print(f"{obj.name}: {obj.tet.num_nodes} nodes; flexcomp's equal-vertex-mass centre minus volume centroid"
           f" {np.round(1e3 * offset, 2).tolist()} mm (|{1e3 * np.linalg.norm(offset):.2f}| mm)", flush=True)
     for young in args.young:
-      gm = mujoco_c.prepare(build_scene(obj, Material(young=young)), protocol)
+      scene = build_scene(obj, Material(young=young))
+      try:
+        gm, refused = mujoco_c.prepare(scene, protocol), None
+      except InputError as exc:
+        gm, refused = mujoco_c.prepare(scene, UNCHECKED), str(exc)
+        print(f"  refused: {refused}", flush=True)
       later = left_alone(gm, args.longer)
       simulated = mass_offset(obj.tet, gm.node_mass)
-      print(f"  E={young:<6g} Pa  after {gm.settle.time:.1f} s: {_text(gm.settle)};"
+      print(f"  E={young:<6g} Pa  after {gm.settle.time:.3f} s: {_text(gm.settle)};"
             f"  after {later.time:.1f} s: {_text(later)};"
             f"  simulated centre of mass off the centroid by {1e3 * np.linalg.norm(simulated):.1e} mm", flush=True)
       rows.append({"object": obj.name, "young": young, "equal_share_mass_offset_m": offset.tolist(),
                    "simulated_mass_offset_m": simulated.tolist(),
-                   "settle": vars(gm.settle), "left_alone": vars(later)})
+                   "settle": vars(gm.settle), "left_alone": vars(later), "refused": refused})
   if args.json is not None:
     args.json.write_text(json.dumps(rows, indent=1) + "\n")
 

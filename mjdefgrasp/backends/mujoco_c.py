@@ -8,6 +8,7 @@ so grasps are independent and results do not depend on how they are spread over 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time as wallclock
 from collections.abc import Callable
 
@@ -15,6 +16,7 @@ import mujoco
 import numpy as np
 
 from mjdefgrasp.dataset.schema import GraspStatus
+from mjdefgrasp.errors import InputError
 from mjdefgrasp.hand import control, sensing
 from mjdefgrasp.hand.attach import HandIds, attach_hand
 from mjdefgrasp.hand.geometry import FRANKA
@@ -84,6 +86,9 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
   data.ctrl[ids.finger_actuators] = 0.0
   mujoco.mj_forward(model, data)
   settle = _settle(model, data, scene, protocol.settle, rigid_body=object_body)
+  refusal = settle_law.refusal(settle, protocol.settle)
+  if refusal is not None:
+    raise InputError(f"{scene.object.name} at E = {scene.material.young:g} Pa {refusal}")
   state = np.empty(mujoco.mj_stateSize(model, _STATE))
   mujoco.mj_getState(model, data, state, _STATE)
   gravity = float(np.linalg.norm(model.opt.gravity))
@@ -112,26 +117,35 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
 
 
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene, config: SettleConfig, *, rigid_body: int) -> settle_law.SettleMotion:
-  """Steps the object onto the platform for config.time [s]; returns how it moved meanwhile."""
+  """Steps the object onto the platform for config.time [s], then on until its nodes are slower
+  than config.max_speed or config.max_time has passed; returns how it moved meanwhile."""
 
   def nodes() -> np.ndarray:
     return _object_nodes(data, rigid_body=rigid_body, reference=scene.object.tet.nodes)
 
   steps = int(round(config.time / model.opt.timestep))
-  return step_measuring_motion(model, data, steps, placed=nodes(), nodes=nodes)
+  max_steps = max(steps, int(round(config.max_time / model.opt.timestep)))
+  return step_measuring_motion(model, data, steps, placed=nodes(), nodes=nodes, until_speed=config.max_speed,
+                               max_steps=max_steps)
 
 
 def step_measuring_motion(
-  model: mujoco.MjModel, data: mujoco.MjData, steps: int, *, placed: np.ndarray, nodes: Callable[[], np.ndarray]
+  model: mujoco.MjModel, data: mujoco.MjData, steps: int, *, placed: np.ndarray, nodes: Callable[[], np.ndarray],
+  until_speed: float = math.inf, max_steps: int = 0,
 ) -> settle_law.SettleMotion:
-  """Steps `steps` times with no control; returns the object's motion from `placed` (node
-  positions, world [m], shape (n, 3)) to where `nodes()` then puts them, and their last speed."""
-  previous = nodes()
-  for _ in range(steps):
-    previous = nodes()
+  """Steps `steps` times with no control, then on while the last step's largest node speed is
+  above `until_speed` [m/s], `max_steps` steps in all at most; returns the object's motion from
+  `placed` (node positions, world [m], shape (n, 3)) to where `nodes()` then puts them, and their
+  last speed."""
+  previous = current = nodes()
+  speed = 0.0
+  taken = 0
+  while taken < steps or (taken < max_steps and speed > until_speed):
+    previous = current
     mujoco.mj_step(model, data)
-  current = nodes()
-  speed = settle_law.node_speed(previous, current, model.opt.timestep) if steps else 0.0
+    current = nodes()
+    speed = settle_law.node_speed(previous, current, model.opt.timestep)
+    taken += 1
   return settle_law.settle_motion(placed, current, time=data.time, speed=speed)
 
 

@@ -95,11 +95,19 @@ class PickupConfig:
 class SettleConfig:
   """The object settles on the platform before any grasp (shared by all grasps of a scene).
 
-  time: simulated settling time [s]; max_speed: largest node speed accepted as settled [m/s].
+  time: simulated settling time [s]; max_speed: largest node speed accepted as settled [m/s]
+  (settling goes on past `time`, step by step, until the nodes are this slow); max_time: the most
+  simulated settling time [s]; max_turn: largest rigid turn [rad] and max_slide: largest
+  horizontal slide [m] of the object from where it was placed (grasp poses reach the world
+  through a translation only, so beyond these they no longer fit the object). An object still
+  faster than max_speed at max_time, or past max_turn or max_slide, is refused (InputError).
   """
 
   time: float = 0.3
   max_speed: float = 0.05
+  max_time: float = 1.0
+  max_turn: float = math.radians(3.0)
+  max_slide: float = 0.003
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

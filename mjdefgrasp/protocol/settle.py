@@ -3,7 +3,8 @@
 Grasp poses live in the mesh frame and reach the world through a translation only, so an object
 that rolls or topples while it settles (a cylinder on an edge of its facets, a capsule on its
 rounded end) is grasped somewhere its poses were not sampled. These pure functions of node
-positions measure that motion (tools/settle_motion.py prints it per object and modulus).
+positions measure that motion (tools/settle_motion.py prints it per object and modulus), and
+`refusal` says when it is too much to grasp from (SettleConfig's bounds).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 import numpy as np
 
 from mjdefgrasp.metrics.deformation import best_rigid_transform
+from mjdefgrasp.protocol.config import SettleConfig
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -46,3 +48,20 @@ def settle_motion(placed: np.ndarray, settled: np.ndarray, *, time: float, speed
   return SettleMotion(
     time=float(time), turn=float(np.arccos(cosine)), slide=float(np.hypot(*centroid_shift[:2])), speed=float(speed)
   )
+
+
+def refusal(motion: SettleMotion, config: SettleConfig) -> str | None:
+  """Why no grasp may start from this settle, as the end of a sentence about the object; None
+  when one may. A diverged settle (NaN) is not refused here: each grasp from it fails as diverged."""
+  if motion.turn > config.max_turn or motion.slide > config.max_slide:
+    return (
+      f"turned {math.degrees(motion.turn):.1f} deg and slid {1e3 * motion.slide:.1f} mm on the platform while it settled"
+      f" (limits {math.degrees(config.max_turn):g} deg, {1e3 * config.max_slide:g} mm: protocol.settle.max_turn,"
+      " max_slide), so grasps sampled on the mesh as given would not fit it; give the mesh in a pose it rests in"
+    )
+  if motion.speed > config.max_speed:
+    return (
+      f"still moves at {motion.speed:.3f} m/s after {motion.time:.2f} s on the platform"
+      f" (limit {config.max_speed:g} m/s by {config.max_time:g} s: protocol.settle.max_speed, max_time)"
+    )
+  return None

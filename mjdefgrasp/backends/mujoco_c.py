@@ -137,7 +137,7 @@ def step_measuring_motion(
   above `until_speed` [m/s], `max_steps` steps in all at most; returns the object's motion from
   `placed` (node positions, world [m], shape (n, 3)) to where `nodes()` then puts them, and their
   last speed."""
-  previous = current = nodes()
+  current = nodes()
   speed = 0.0
   taken = 0
   while taken < steps or (taken < max_steps and speed > until_speed):

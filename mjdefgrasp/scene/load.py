@@ -52,15 +52,15 @@ def load_spec(source: str | pathlib.Path | Scene) -> mujoco.MjSpec:
 NODE_MASS_MODEL = "lumped by tetrahedron volume"
 
 
-def lump_node_masses(spec: mujoco.MjSpec, *, flex_name: str) -> np.ndarray:
+def lump_node_masses(spec: mujoco.MjSpec, *, flex_name: str) -> None:
   """Gives each vertex body of a 3D flex a quarter of the mass of every incident tetrahedron.
 
   flexcomp's `mass` gives every vertex the same share, which puts the centre of mass at the mean
   of the nodes: wherever the mesher placed nodes densely (up to 17 mm off the volume centroid on
   the cone primitive), and round objects roll until that point is lowest. Lumping keeps the total
   and puts the centre of mass at the volume centroid of the tetrahedra. Each body's rotational
-  inertia (flexcomp's, from the vertex radius) is scaled with its mass. Returns the node masses
-  [kg], shape (n,), in the flex's vertex order.
+  inertia (flexcomp's, from the vertex radius) is scaled with its mass. The compiled model's
+  `body_mass[flex_vertbodyid]` holds the result (`GraspModel.node_mass`).
   """
   flex = elasticity.find_flex(spec, flex_name)
   if flex.dim != 3:
@@ -76,7 +76,6 @@ def lump_node_masses(spec: mujoco.MjSpec, *, flex_name: str) -> np.ndarray:
   for body, mass, old in zip(bodies, masses, equal):
     body.inertia = body.inertia * (mass / old)
     body.mass = mass
-  return masses
 
 
 def load_model(source: str | pathlib.Path | Scene) -> mujoco.MjModel:

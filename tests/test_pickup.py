@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,7 +14,9 @@ from mjdefgrasp.api import evaluate
 from mjdefgrasp.dataset.schema import FEATURE_COLUMNS, TABLE_COLUMNS
 from mjdefgrasp.grasps.pose import GraspSet
 from mjdefgrasp.material import PAPER_MODULI
-from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig
+from mjdefgrasp.cli.main import main
+from mjdefgrasp.protocol.config import ForceRule, PickupConfig, PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.protocol.dynamic import REFERENCE_ANGULAR, REFERENCE_LINEAR, DynamicConfig
 
 # Top-down grasp across the prism's 3 cm side (world y), pads centred 5 mm above its middle:
 # hand z (approach) = −world z, hand x (closing) = world y.
@@ -88,6 +93,21 @@ def test_grasp_beside_the_object_is_no_contact(tmp_path):
   row = table.iloc[0]
   assert row.status == "no_contact"
   assert np.isnan(row.pickup_success) and np.isnan(row.stress_max) and np.isnan(row.pure_dist)
+
+
+def test_reference_protocol_on_the_command_line_is_the_reference_codes_whole_battery(tmp_path):
+  # --protocol reference switches the acceleration ramps with the squeeze and pickup rules
+  grasp_file = tmp_path / "beside.npy"
+  np.save(grasp_file, BESIDE[None])
+  out = tmp_path / "out"
+  argv = ["eval", "prism", "--grasp-file", str(grasp_file), "--tests", "pickup", "--out", str(out), "--quiet"]
+  assert main([*argv, "--protocol", "reference"]) == 0
+  run = json.loads((out / "run.json").read_text())
+  assert run["config"]["dynamic"] == json.loads(json.dumps(dataclasses.asdict(DynamicConfig.reference())))
+  assert run["config"]["dynamic"]["linear"]["jerk"] == REFERENCE_LINEAR.jerk != DynamicConfig().linear.jerk
+  assert run["config"]["dynamic"]["angular"]["max_acceleration"] == REFERENCE_ANGULAR.max_acceleration
+  assert run["config"]["protocol"]["squeeze"]["force_rule"] == ForceRule.REFERENCE.value
+  assert run["config"]["protocol"]["pickup"]["success_rule"] == PickupSuccessRule.REFERENCE_STEPS.value
 
 
 def test_same_seed_same_results(tmp_path):

@@ -14,6 +14,7 @@ from mjdefgrasp.cli import study_commands
 from mjdefgrasp.dataset import study
 from mjdefgrasp.mesh.primitives import PRIMITIVES
 from mjdefgrasp.protocol.config import ForceRule, ProtocolConfig
+from mjdefgrasp.protocol.dynamic import REFERENCE_ANGULAR, REFERENCE_LINEAR, DynamicConfig
 
 SMALL = """
 objects = ["prism", "spheroid"]
@@ -51,6 +52,17 @@ def test_toml_study_with_protocol_overrides(tmp_path):
   assert config.dynamic.fork_delay == 0.1
   assert config.out == tmp_path.resolve() / "results"  # relative to the study file
   assert [u.name for u in study.units(config)] == ["prism_E2e5", "prism_E2e6", "spheroid_E2e5", "spheroid_E2e6"]
+
+
+def test_reference_preset_is_the_reference_codes_whole_battery(tmp_path):
+  # the preset switches the acceleration ramps too (linear jerk 100 m/s³, angular cap 1250 rad/s²);
+  # a [dynamic] table still overrides on top of it
+  config = study.load_config(_write(tmp_path, SMALL.replace("[protocol]\n", '[protocol]\npreset = "reference"\n')))
+  assert config.protocol.squeeze.force_rule is ForceRule.REFERENCE
+  assert config.dynamic == dataclasses.replace(DynamicConfig.reference(), fork_delay=0.1)
+  assert config.dynamic.linear == REFERENCE_LINEAR and config.dynamic.angular == REFERENCE_ANGULAR
+  assert config.dynamic.linear != DynamicConfig().linear and config.dynamic.angular != DynamicConfig().angular
+  assert study.load_config(_write(tmp_path)).dynamic == dataclasses.replace(DynamicConfig(), fork_delay=0.1)
 
 
 def test_command_line_overrides(tmp_path):

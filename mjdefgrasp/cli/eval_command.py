@@ -62,6 +62,7 @@ def run(args) -> int:
   from mjdefgrasp.api import ALL_TESTS, evaluate
   from mjdefgrasp.cli.main import _material_from_args
   from mjdefgrasp.protocol.config import ProtocolConfig
+  from mjdefgrasp.protocol.dynamic import DynamicConfig
 
   moduli = _moduli(args.young)
   material = _material_from_args(args, moduli[0])
@@ -72,7 +73,9 @@ def run(args) -> int:
   # naming an object runs the whole battery unless --tests says otherwise.
   tests = args.tests or (QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS))
   obj = args.object or DEFAULT_OBJECT
-  protocol = ProtocolConfig() if args.protocol == "paper" else ProtocolConfig.reference()
+  paper = args.protocol == "paper"
+  protocol = ProtocolConfig() if paper else ProtocolConfig.reference()
+  dynamic = DynamicConfig() if paper else DynamicConfig.reference()
   table = evaluate(
     obj,
     young=moduli,
@@ -85,6 +88,7 @@ def run(args) -> int:
     scale=args.scale,
     element_size=args.element_size,
     protocol=protocol,
+    dynamic=dynamic,
     backend=args.backend,
     device=args.device,
     warp_tolerance=args.warp_tolerance,

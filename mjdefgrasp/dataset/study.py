@@ -322,8 +322,12 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   if not isinstance(warp_table, dict):
     raise InputError(f"{source}: warp is a table of settings (tolerance, iterations, solver), got {warp_table!r}")
   warp = _replace(WarpSolverSettings(), dict(warp_table), where="warp.", source=source)
-  protocol = protocol_from_dict(dict(data.get("protocol", {})), source=source)
-  dynamic = _replace(DynamicConfig(), dict(data.get("dynamic", {})), where="dynamic.", source=source)
+  protocol_table = dict(data.get("protocol", {}))
+  # the preset names the reference code's whole battery, its acceleration ramps included
+  reference = protocol_table.get("preset") == "reference"
+  protocol = protocol_from_dict(protocol_table, source=source)
+  dynamic_base = DynamicConfig.reference() if reference else DynamicConfig()
+  dynamic = _replace(dynamic_base, dict(data.get("dynamic", {})), where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
 
   def count(key: str, default: int | None, *, zero_is_default: bool = False) -> int | None:

@@ -76,6 +76,12 @@ class DynamicConfig:
   angular: AccelerationConfig = PAPER_ANGULAR
   fork_delay: float = 0.2
 
+  @classmethod
+  def reference(cls) -> DynamicConfig:
+    """The reference code's ramps where they differ from the paper (linear jerk 100 m/s³,
+    angular cap 1250 rad/s²); the partner of ProtocolConfig.reference()."""
+    return cls(linear=REFERENCE_LINEAR, angular=REFERENCE_ANGULAR)
+
 
 def slip_force(
   *,

@@ -181,3 +181,17 @@ def test_freeze_fingers_holds_against_motor():
     mujoco.mj_step(model, data)
   assert np.all(data.qpos[ids.finger_qpos] < 0.005)  # motors close the fingers again
 
+
+
+def test_finger_force_cap_beyond_the_motor_range_is_refused():
+  # MuJoCo clamps a motor's control at its ctrlrange, so a larger cap would silently not apply
+  from mjdefgrasp import Material
+  from mjdefgrasp.backends import mujoco_c
+  from mjdefgrasp.mesh.source import load_object
+  from mjdefgrasp.protocol.config import ProtocolConfig, SqueezeConfig
+  from mjdefgrasp.scene.build import build_scene
+
+  scene = build_scene(load_object("prism"), Material(young=2e5))
+  for cap in (1.5 * mjcf.FINGER_FORCE_MAX, 0.0):
+    with pytest.raises(InputError, match=rf"max_finger_force must be in \(0, {mjcf.FINGER_FORCE_MAX:g}\] N"):
+      mujoco_c.prepare(scene, ProtocolConfig(squeeze=SqueezeConfig(max_finger_force=cap)))

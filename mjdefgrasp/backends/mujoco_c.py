@@ -79,6 +79,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
   handles = attach_hand(spec, pose_world=_PARKED_POSE, prefix="hand/")
   model = spec.compile()
   ids = handles.ids(model)
+  _check_finger_force_cap(model, ids, protocol.squeeze)
   rigid = scene.material.model is ElasticModel.RIGID
   object_body = model.body("object").id if rigid else -1
   object_geoms = np.flatnonzero(model.geom_bodyid == object_body) if rigid else None
@@ -114,6 +115,15 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
     node_mass=np.zeros(0) if rigid else model.body_mass[model.flex_vertbodyid].copy(),
   )
   return dataclasses.replace(gm, pre_contact_positions=node_positions(gm, data))
+
+
+def _check_finger_force_cap(model: mujoco.MjModel, ids, squeeze) -> None:
+  """The controllers clip each finger's command at squeeze.max_finger_force [N]; MuJoCo clamps it
+  at the motor's ctrlrange, so a cap above that range would be silently lower than asked."""
+  motor_range = float(model.actuator_ctrlrange[ids.finger_actuators, 1].min())
+  if not 0.0 < squeeze.max_finger_force <= motor_range:
+    raise InputError(f"squeeze.max_finger_force must be in (0, {motor_range:g}] N (the hand's finger motor range), "
+                     f"got {squeeze.max_finger_force:g} N")
 
 
 def _settle(model: mujoco.MjModel, data: mujoco.MjData, scene: Scene, config: SettleConfig, *, rigid_body: int) -> settle_law.SettleMotion:

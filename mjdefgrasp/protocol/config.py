@@ -40,7 +40,8 @@ class SqueezeConfig:
     settle_window: ...continuously for this long, with both fingers in contact [s].
     close_timeout: simulated time allowed from start to both fingers in contact [s].
     squeeze_timeout: simulated time allowed from both-in-contact to convergence [s].
-    max_finger_force: motor force cap [N] (the actuator's ctrlrange).
+    max_finger_force: cap on each finger's motor command [N]; at most the finger motors'
+      ctrlrange (hand/mjcf.py FINGER_FORCE_MAX, 100 N), which prepare checks.
   """
 
   force_rule: ForceRule = ForceRule.PAPER

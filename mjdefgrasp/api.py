@@ -23,7 +23,7 @@ from mjdefgrasp.errors import InputError
 from mjdefgrasp.grasps.io import load_grasps
 from mjdefgrasp.grasps.pose import GraspSet
 from mjdefgrasp.grasps.sampler import sample_antipodal
-from mjdefgrasp.material import Material
+from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.mesh.source import ObjectGeometry, load_object
 from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
@@ -208,6 +208,11 @@ def _arrays(result) -> dict[str, np.ndarray]:
   return arrays
 
 
+def _notice(text: str) -> None:
+  """A one-line note to the user on stderr (a setting not used, a mesh simplified)."""
+  print(f"notice: {text}", file=sys.stderr)
+
+
 def check_warp_options(tolerance: float | None, iterations: int | None, solver: str | None, *,
                        prefix: str = "--warp-") -> str | None:
   """Raises InputError for a Warp solver setting that makes no sense; returns the solver's name.
@@ -271,17 +276,25 @@ def evaluate(
     warp_iterations: iteration cap [-] of the Warp model's solvers (None: the scene's, as on MuJoCo
       C). A batch iterates until its slowest world stops, so one world at the cap sets every
       world's step cost; the steps that reach it are counted per world (solver_warnings).
-    warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, CG, as
-      on MuJoCo C). Both minimize the same convex problem; Newton takes far fewer iterations.
+    warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, as on
+      MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there on). Both minimize the same convex problem; Newton takes far fewer iterations.
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
   tests = parse_tests(tests)
   backend = resolve_backend(backend, tests)
+  if backend == "warp" and material.model is ElasticModel.RIGID:
+    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for a rigid object")
   warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
+  unused = [name for name, value in (("tolerance", warp_tolerance), ("iterations", warp_iterations),
+                                      ("solver", warp_solver)) if value is not None and backend != "warp"]
+  if unused:
+    _notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
+  for notice in obj.notices:
+    _notice(notice)
   grasp_set = grasp_candidates(obj, grasps=grasps, friction=material.friction, seed=seed)
   out_dir = pathlib.Path(out) if out is not None else pathlib.Path(tempfile.mkdtemp(prefix="mjdefgrasp-"))
   config = {

@@ -134,7 +134,6 @@ def test_cuda_request_without_a_gpu_is_an_input_error():
 
   with pytest.raises(InputError, match="CUDA"):
     warp_backend.resolve_device("cuda")
-  assert warp_backend.auto_backend() == "mujoco_c"
 
 
 def test_battery_reports_each_batch_as_it_ends(prepared):

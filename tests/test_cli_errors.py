@@ -95,6 +95,14 @@ def test_bad_material_and_options(tmp_path, capsys, option, value, words):
   assert len(err) == 1 and words in err[0], err
 
 
+def test_rigid_object_on_the_warp_backend_names_the_backend_that_runs_it(tmp_path, capsys):
+  out = tmp_path / "out"
+  code, err = _run(capsys, ["eval", "prism", "--material", "rigid", "--backend", "warp", "--out", str(out), "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and "use --backend mujoco for a rigid object" in err[0], err
+  assert not out.exists()  # refused before anything was set up
+
+
 def test_millimetre_file_builds_with_scale(tmp_path, capsys):
   path = _write(tmp_path / "mm.stl", trimesh.creation.box(extents=(40, 50, 60)))
   code = main(["build", path, "-o", str(tmp_path / "s.xml"), "--scale", "0.001", "--material", "stvk"])

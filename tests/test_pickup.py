@@ -15,7 +15,7 @@ from mjdefgrasp.dataset.schema import FEATURE_COLUMNS, TABLE_COLUMNS
 from mjdefgrasp.grasps.pose import GraspSet
 from mjdefgrasp.material import PAPER_MODULI
 from mjdefgrasp.cli.main import main
-from mjdefgrasp.protocol.config import ForceRule, PickupConfig, PickupSuccessRule, ProtocolConfig
+from mjdefgrasp.protocol.config import ForceRule, PickupConfig, PickupSuccessRule, ProtocolConfig, SqueezeConfig
 from mjdefgrasp.protocol.dynamic import REFERENCE_ANGULAR, REFERENCE_LINEAR, DynamicConfig
 
 # Top-down grasp across the prism's 3 cm side (world y), pads centred 5 mm above its middle:
@@ -91,8 +91,15 @@ def test_grasp_beside_the_object_is_no_contact(tmp_path):
     protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.2)),
   )
   row = table.iloc[0]
-  assert row.status == "no_contact"
+  assert row.status == "no_contact" and row.failure_reason == "a finger closed without touching the object"
   assert np.isnan(row.pickup_success) and np.isnan(row.stress_max) and np.isnan(row.pure_dist)
+  # the same grasp given less time to close than it takes: the reason is the timeout
+  late = evaluate(
+    "prism", grasps=GraspSet(poses=BESIDE[None]), out=tmp_path / "late", jobs=1, progress=False, tests="pickup",
+    protocol=ProtocolConfig(squeeze=SqueezeConfig(close_timeout=0.05), pickup=PickupConfig(hold_time=0.2)),
+  ).iloc[0]
+  assert late.status == "no_contact" and late.failure_reason == "the fingers did not both touch the object within 0.05 s"
+  assert late.sim_time == pytest.approx(0.05, abs=2e-3)
 
 
 def test_reference_protocol_on_the_command_line_is_the_reference_codes_whole_battery(tmp_path):
@@ -108,6 +115,15 @@ def test_reference_protocol_on_the_command_line_is_the_reference_codes_whole_bat
   assert run["config"]["dynamic"]["angular"]["max_acceleration"] == REFERENCE_ANGULAR.max_acceleration
   assert run["config"]["protocol"]["squeeze"]["force_rule"] == ForceRule.REFERENCE.value
   assert run["config"]["protocol"]["pickup"]["success_rule"] == PickupSuccessRule.REFERENCE_STEPS.value
+
+
+def test_warp_settings_on_mujoco_c_get_a_notice(tmp_path, capsys):
+  grasp_file = tmp_path / "beside.npy"
+  np.save(grasp_file, BESIDE[None])
+  argv = ["eval", "prism", "--grasp-file", str(grasp_file), "--tests", "pickup", "--out", str(tmp_path / "out"), "--quiet"]
+  assert main([*argv, "--warp-tolerance", "1e-4", "--warp-solver", "newton"]) == 0
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err == ["notice: the Warp solver settings (tolerance, solver) are not used: this run is on MuJoCo C"], err
 
 
 def test_same_seed_same_results(tmp_path):

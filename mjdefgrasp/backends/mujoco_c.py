@@ -40,6 +40,12 @@ _PARKED_POSE = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 # Divergence is checked every this many steps (a NaN propagates; a few ms of delay is harmless).
 _CHECK_EVERY = 10
+# MuJoCo's warnings for a position, velocity or acceleration beyond mjMAXVAL or not finite.
+_BAD_STATE_WARNINGS = {
+  mujoco.mjtWarning.mjWARN_BADQPOS: "position (qpos",
+  mujoco.mjtWarning.mjWARN_BADQVEL: "velocity (qvel",
+  mujoco.mjtWarning.mjWARN_BADQACC: "acceleration (qacc",
+}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -78,6 +84,10 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
   spec = load_spec(scene)
   handles = attach_hand(spec, pose_world=_PARKED_POSE, prefix="hand/")
   model = spec.compile()
+  # MuJoCo's autoreset would restart a diverged run from qpos0 and step on as if nothing had
+  # happened (a grasp of the unsettled object, or a reorientation from the initial pose); with it
+  # off the bad state stays, and the checks below fail the grasp with the reason.
+  model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
   ids = handles.ids(model)
   _check_finger_force_cap(model, ids, protocol.squeeze)
   rigid = scene.material.model is ElasticModel.RIGID
@@ -233,6 +243,7 @@ class GraspRun:
     self.target_force = gm.target_force
     self.platform_target = 0.0
     self.steps = 0
+    self.saturated_steps = 0
     mujoco.mj_forward(self.model, self.data)
 
   # -- forking ------------------------------------------------------------------------------
@@ -253,6 +264,7 @@ class GraspRun:
     run.hold_target = hold(run.pose[None])
     run.gains = control.HandGains()
     run.squeeze, run.target_force, run.platform_target, run.steps = squeeze, target_force, platform_target, steps
+    run.saturated_steps = 0
     mujoco.mj_forward(run.model, run.data)
     return run
 
@@ -309,13 +321,13 @@ class GraspRun:
     control.apply_hand_control(self.model, data, ids, self.hold_target, self.gains)
     mujoco.mj_step(self.model, data)
     self.steps += 1
+    self.saturated_steps += at_iteration_cap(self.model, data)
     if self.steps % _CHECK_EVERY == 0:
       self.check_divergence()
 
   def check_divergence(self) -> None:
     data, limits = self.data, self.gm.protocol.divergence
-    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-      raise _Diverged("non-finite state (NaN or inf)")
+    check_state(data)
     if self.gm.object_geoms is None:
       speed = np.abs(data.qvel).max() if data.qvel.size else 0.0
       if speed > limits.max_node_speed:
@@ -324,8 +336,22 @@ class GraspRun:
       if spread > limits.max_node_distance:
         raise _Diverged(f"runaway: object nodes {spread:.3g} m from the hand")
 
-  def solver_warnings(self) -> int:
-    return int(sum(self.data.warning[i].number for i in (mujoco.mjtWarning.mjWARN_BADQACC,)))
+
+
+def at_iteration_cap(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+  """Whether the last step's constraint solve stopped at the iteration cap (opt.iterations) in
+  any island: the count MuJoCo Warp's batches keep per world (the solver_warnings column)."""
+  return bool(data.solver_niter[: max(int(data.nisland), 1)].max() >= model.opt.iterations)
+
+
+def check_state(data: mujoco.MjData) -> None:
+  """Raises _Diverged if the state is not finite or MuJoCo flagged a bad position, velocity or
+  acceleration (prepare turns MuJoCo's autoreset off, so such a state stays to be seen)."""
+  for warning, kind in _BAD_STATE_WARNINGS.items():
+    if data.warning[warning].number:
+      raise _Diverged(f"MuJoCo flagged a bad {kind}[{data.warning[warning].lastinfo}])")
+  if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+    raise _Diverged("non-finite state (NaN or inf)")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -393,7 +419,7 @@ def run_grasp(
     forks = [None, None]
   result.sim_time = float(run.data.time)
   result.wall_time = wallclock.perf_counter() - started
-  result.solver_warnings = run.solver_warnings()
+  result.solver_warnings = run.saturated_steps
   return result, forks[0], forks[1]
 
 
@@ -455,7 +481,7 @@ def _squeeze_until_converged(run: GraspRun, result: PickupResult | None) -> sens
       if data.time > cfg.close_timeout or np.any((data.qpos[gm.hand.finger_qpos] <= 1e-4) & ~contacts.in_contact):
         if result is not None:
           result.status = GraspStatus.NO_CONTACT
-          result.failure_reason = "a finger closed without touching the object"
+          result.failure_reason = squeeze_law.closing_failure_reason(float(data.time), cfg)
         return None
     elif data.time - state.contact_time[0] > cfg.squeeze_timeout:
       if result is not None:
@@ -689,8 +715,8 @@ def run_direction(
         target = discrete_target(trajectory, data.time, dt)
         control.apply_hand_control(model, data, ids, target, gains)
         mujoco.mj_step(model, data)
-        if step % _CHECK_EVERY == 0 and not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-          raise _Diverged("non-finite state (NaN or inf)")
+        if step % _CHECK_EVERY == 0:
+          check_state(data)
         contacts = _contacts(gm, model, data)
         lost_since = np.where(contacts.in_contact, np.nan, np.where(np.isnan(lost_since), data.time, lost_since))
         if np.any(data.time - lost_since > grace):

@@ -60,6 +60,7 @@ from mjdefgrasp.material import ElasticModel
 from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.features import grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
+from mjdefgrasp.protocol import squeeze as squeeze_law
 from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
 from mjdefgrasp.scene.load import load_spec
@@ -188,11 +189,6 @@ def cuda_available() -> bool:
   return wp.is_cuda_available()
 
 
-def auto_backend() -> str:
-  """`--backend auto`: "warp" when a CUDA device exists, "mujoco_c" otherwise."""
-  return "warp" if cuda_available() else "mujoco_c"
-
-
 def resolve_device(device: str | Device) -> str:
   try:
     device = Device(device)
@@ -286,7 +282,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig, *, grasp_model: mujoco_c.Gra
   grasp_model: the scene's `mujoco_c.prepare` result, when the caller has it (skips the settle).
   """
   if scene.material.model is ElasticModel.RIGID:
-    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco_c for rigid")
+    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for rigid")
   gm = grasp_model if grasp_model is not None else mujoco_c.prepare(scene, protocol)
   spec = load_spec(scene)
   attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
@@ -510,7 +506,7 @@ def pickup_batch_steps(
   conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
   or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
   solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
-  solver: the Warp model's constraint solver, a SolverMethod (None: the scene's, CG).
+  solver: the Warp model's constraint solver, a SolverMethod (None: the scene's: CG below 1e8 Pa, Newton from there on).
   fork_delay: also fork each world this long [s] after the platform reached its lowest point
   (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).
   capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
@@ -1113,7 +1109,6 @@ class _Batch:
 
 
 _REASONS = {
-  kernels.STATUS_NO_CONTACT: (GraspStatus.NO_CONTACT, "a finger closed without touching the object"),
   kernels.STATUS_INITIAL_COLLISION: (GraspStatus.INITIAL_COLLISION, "hand intersects the object at the grasp pose"),
   kernels.STATUS_DROPPED_CONTACT_LOST: (GraspStatus.DROPPED, "a finger lost all contact during pickup"),
   kernels.STATUS_DROPPED_ON_PLATFORM: (GraspStatus.DROPPED, "the object is still on the platform"),
@@ -1140,6 +1135,9 @@ def _result(wgm: WarpGraspModel, host: dict, w: int, wall_share: float) -> Picku
   elif code == kernels.STATUS_SQUEEZE_TIMEOUT:
     result.status = GraspStatus.SQUEEZE_TIMEOUT
     result.failure_reason = f"force did not converge within {cfg.squeeze.squeeze_timeout:g} s"
+  elif code == kernels.STATUS_NO_CONTACT:
+    result.status = GraspStatus.NO_CONTACT
+    result.failure_reason = squeeze_law.closing_failure_reason(float(host["ev_end_time"][w]), cfg.squeeze)
   elif code in _REASONS:
     result.status, result.failure_reason = _REASONS[code]
     if code == kernels.STATUS_DROPPED_CONTACT_LOST:

@@ -63,7 +63,7 @@ TABLE_COLUMNS = (
   "squeeze_time",  # simulated time to force convergence [s]
   "sim_time",  # simulated seconds of all this grasp's tests (directions included) [s]
   "wall_time",  # wall seconds of them (on Warp: its share of each batch) [s]
-  "solver_warnings",
+  "solver_warnings",  # squeeze and pickup steps whose constraint solve stopped at the iteration cap [-]
 )
 
 # Reference (DefGraspSim) HDF5 names and shapes: N grasps, n nodes, T elements, D = 16 directions.

@@ -113,15 +113,16 @@ class SettleConfig:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DivergenceConfig:
-  """A simulation counts as diverged (status sim_failed) beyond these bounds.
+  """A squeeze and pickup of a flex object counts as diverged (status sim_failed) beyond these
+  bounds; a state that is not finite, or that MuJoCo flags as bad, fails any run.
 
-  max_node_speed: [m/s]; max_node_distance: from the hand origin [m]; max_solver_warnings:
-  MuJoCo warnings (bad qacc, M+K solve) tolerated before the run is declared failed.
+  max_node_speed: largest speed of any degree of freedom [m/s] (the object's nodes, and the
+  hand's joints, whose hinges' rates in rad/s are held to the same number); max_node_distance:
+  of any object node from the hand origin [m].
   """
 
   max_node_speed: float = 5.0
   max_node_distance: float = 0.5
-  max_solver_warnings: int = 0
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -61,6 +61,15 @@ def initial_state(nworld: int) -> SqueezeState:
   )
 
 
+def closing_failure_reason(time: float, config: SqueezeConfig) -> str:
+  """Why closing ended without both fingers on the object, at simulated `time` [s]: past
+  config.close_timeout (a finger held off by something else, or closing too slowly), or a finger
+  that closed fully on nothing."""
+  if time > config.close_timeout:
+    return f"the fingers did not both touch the object within {config.close_timeout:g} s"
+  return "a finger closed without touching the object"
+
+
 def raise_target(state: SqueezeState, *, time: float, previous_target: np.ndarray) -> SqueezeState:
   """Restarts the force ramp at `time` from the set point of `previous_target` (F [N], (nworld,))."""
   nworld = len(state.phase)

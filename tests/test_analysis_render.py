@@ -125,3 +125,19 @@ def test_decode_inverts_the_colour_map_under_shading():
   table = render.colormap_table("turbo", 64)
   shaded = 0.6 * table  # a face turned away from the light: same chromaticity
   assert np.allclose(render.decode_colormap(shaded, "turbo", 256), np.linspace(0, 1, 64), atol=0.03)
+
+
+def test_renders_lower_the_platform_as_far_as_the_run_did(tmp_path):
+  import pandas as pd
+
+  from mjdefgrasp.analysis import grasp_renders
+  from mjdefgrasp.analysis.results import ResultsDir
+  from mjdefgrasp.protocol.config import PickupConfig
+
+  def drop(run, **config):
+    d = ResultsDir(path=tmp_path, table=pd.DataFrame(), run=run)
+    return grasp_renders._platform_drop(d, grasp_renders.GraspRenderConfig(**config))
+
+  assert drop({"config": {"protocol": {"pickup": {"platform_drop": 0.01}}}}) == 0.01
+  assert drop({}) == drop({"config": [1]}) == PickupConfig().platform_drop  # an older or odd run.json
+  assert drop({"config": {"protocol": {"pickup": {"platform_drop": 0.01}}}}, platform_drop=0.03) == 0.03

@@ -114,3 +114,24 @@ def test_report_opens_in_headless_chromium(report, tmp_path):
   assert shot.exists(), run.stderr[-2000:]
   grey = np.asarray(Image.open(shot).convert("L"), dtype=float)
   assert grey.var() > MIN_PIXEL_VARIANCE
+
+
+def test_report_reuses_only_an_analysis_of_the_same_tables_and_settings(tmp_path, capsys):
+  from mjdefgrasp.cli.main import main
+
+  results = write_synthetic_results(tmp_path / "results", SyntheticConfig(object_name="prism", moduli=(2e5, 2e6), num_grasps=30))
+  settings = ["--trees", "10", "--seeds", "1", "--no-renders"]
+
+  def analyzed(*extra) -> bool:
+    assert main(["report", str(results), "-o", str(tmp_path / "report.html"), *settings, *extra]) == 0
+    return f"wrote {results / 'analysis'}:" in capsys.readouterr().out
+
+  assert analyzed()  # no analysis yet
+  assert not analyzed()  # the same tables and settings: reused
+  assert analyzed("--trees", "20")  # other settings
+  assert not analyzed("--trees", "20")
+  table = pd.read_parquet(results / "results.parquet")
+  table.loc[0, "stress_max"] *= 1.01  # as a resumed eval changes the table
+  table.to_parquet(results / "results.parquet")
+  assert analyzed("--trees", "20")
+  assert analyzed("--trees", "20", "--reanalyze")

@@ -81,3 +81,15 @@ def test_surface_formats_load(tmp_path):
     box.export(path)
     obj = load_object(path)
     assert obj.tet.volume == pytest.approx(0.04 * 0.05 * 0.06, rel=0.02), suffix
+
+
+def test_dense_surface_is_decimated_for_the_asked_element_size():
+  from mjdefgrasp.mesh import check
+
+  dense = trimesh.creation.icosphere(subdivisions=6, radius=0.03)  # 81,920 faces
+  default, _ = check.prepare_surface(dense.copy(), notices=[])
+  finer, _ = check.prepare_surface(dense.copy(), notices=[], relative_element_size=0.03)
+  # 8 faces per element area at edge 0.1 (default) or 0.03 × the 10.4 cm diagonal: 837 (raised to
+  # the 2,000 floor) and 9,290 faces
+  assert len(default.faces) <= 1.1 * check.MIN_SIMPLIFIED_FACES
+  assert 0.8 * 9290 <= len(finer.faces) <= 1.2 * 9290

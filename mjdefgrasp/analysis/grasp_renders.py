@@ -15,6 +15,7 @@ from mjdefgrasp.dataset import schema
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.mesh.source import ObjectGeometry, load_object
 from mjdefgrasp.metrics.deformation import best_rigid_transform, deformation_field
+from mjdefgrasp.protocol.config import PickupConfig
 
 _DEFORMATION_METRICS = ("deformation_max", "deformation_controllability")
 _ACCELERATION_ARRAYS = {"linear_instability": "lin_acc_fail_accs", "angular_instability": "ang_acc_fail_accs"}
@@ -30,7 +31,8 @@ _MAX_FINGER_Q = 0.04  # [m], the hand's finger travel
 class GraspRenderConfig:
   """Attributes:
     render: image settings.
-    platform_drop: how far the platform is drawn lowered once the object is picked up [m].
+    platform_drop: how far the platform is drawn lowered once the object is picked up [m]; None:
+      as far as the run lowered it (its protocol's pickup.platform_drop in run.json).
     min_arrow_fraction: shortest direction arrow as a fraction of arrow_length [-].
     animation_frame_ms: GIF frame duration [ms].
     animation_directions: reorientation directions shown in the animation.
@@ -38,7 +40,7 @@ class GraspRenderConfig:
   """
 
   render: render.RenderConfig = render.RenderConfig()
-  platform_drop: float = 0.05
+  platform_drop: float | None = None
   min_arrow_fraction: float = 0.15
   animation_frame_ms: int = 450
   animation_directions: int = 2
@@ -67,6 +69,16 @@ def _object_source(results_dir: ResultsDir, object_name: str) -> str:
   if isinstance(run.get("source"), str) and run.get("object") == object_name:
     return run["source"]
   return object_name
+
+
+def _platform_drop(results_dir: ResultsDir, config: GraspRenderConfig) -> float:
+  """[m] config's, else the run's protocol's, else the protocol default's."""
+  if config.platform_drop is not None:
+    return float(config.platform_drop)
+  drop = results_dir.run
+  for key in ("config", "protocol", "pickup", "platform_drop"):
+    drop = drop.get(key) if isinstance(drop, dict) else None
+  return float(drop) if isinstance(drop, (int, float)) and not isinstance(drop, bool) else PickupConfig().platform_drop
 
 
 def _to_world(positions: np.ndarray, obj: ObjectGeometry, offset: np.ndarray) -> np.ndarray:
@@ -199,7 +211,7 @@ def render_extremes(results: Results, out_dir: pathlib.Path, config: GraspRender
           positions = state[positions_key]
           view.renderer.set_state(
             positions=positions, hand_pose=_pose_world(row, view.offset), finger_q=_finger_q(row, state, 0),
-            platform_z=-config.platform_drop if positions_key == "positions_under_gravity" else 0.0,
+            platform_z=-_platform_drop(results.dir_of(label), config) if positions_key == "positions_under_gravity" else 0.0,
           )
           view.renderer.set_colors(value, scale)
           view.renderer.look_at(positions.mean(axis=0))
@@ -256,6 +268,7 @@ def animate_grasp(results: Results, label, path: pathlib.Path, config: GraspRend
   try:
     state = view.arrays(label)
     d = results.dir_of(label)
+    platform_drop = _platform_drop(d, config)
     reorientation = d.read_arrays(row["object"], float(row["young"]), ("reorientation_meshes", "reorientation_stresses"), [int(row["grasp_id"])])
     tet = view.object.tet
     r = view.renderer
@@ -284,7 +297,7 @@ def animate_grasp(results: Results, label, path: pathlib.Path, config: GraspRend
     for k in range(1, config.pickup_frames + 1):
       t = k / config.pickup_frames
       shoot("pickup test" + (" (success)" if row.get("pickup_success") == 1 else ""), (1 - t) * force + t * gravity,
-            (1 - t) * s_force + t * s_gravity, (1 - t) * q_force + t * q_gravity, platform=-t * config.platform_drop)
+            (1 - t) * s_force + t * s_gravity, (1 - t) * q_force + t * q_gravity, platform=-t * platform_drop)
     if "reorientation_meshes" in reorientation:
       meshes = _to_world(np.asarray(reorientation["reorientation_meshes"][0], dtype=float), view.object, view.offset)
       stresses = reorientation.get("reorientation_stresses")
@@ -295,14 +308,14 @@ def animate_grasp(results: Results, label, path: pathlib.Path, config: GraspRend
           values = render.node_values_from_elements(tet, stresses[0, dnum, k]) if stresses is not None else s_gravity
           axis = directions[dnum]
           shoot(f"reorientation about ({axis[0]:.2f}, {axis[1]:.2f}, {axis[2]:.2f}), {45 * (k + 1)} deg", meshes[dnum, k], values,
-                q_gravity, hand_pose=_transform_pose(pose, rotation, translation), platform=-config.platform_drop)
+                q_gravity, hand_pose=_transform_pose(pose, rotation, translation), platform=-platform_drop)
     directions = state.get("directions", protocol_directions())
     for key, name, unit in (("lin_acc_fail_accs", "linear", "m/s^2"), ("ang_acc_fail_accs", "angular", "rad/s^2")):
       if key in state:
         accs = np.asarray(state[key], dtype=float)
         cap = float(np.nanmax(accs)) if np.any(np.isfinite(accs)) else 1.0
         shoot(f"{name} acceleration test: arrows = failure acc. per direction (max {cap:.3g} {unit})", gravity, s_gravity,
-              q_gravity, platform=-config.platform_drop, arrows=_arrows(gravity, directions, accs, cap, config))
+              q_gravity, platform=-platform_drop, arrows=_arrows(gravity, directions, accs, cap, config))
   finally:
     view.close()
   path.parent.mkdir(parents=True, exist_ok=True)

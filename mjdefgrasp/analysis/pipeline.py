@@ -11,6 +11,7 @@ Writes into the output folder:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pathlib
 import time
@@ -21,7 +22,7 @@ import pandas as pd
 
 from mjdefgrasp.analysis import importance as importance_mod
 from mjdefgrasp.analysis import plots
-from mjdefgrasp.analysis.results import CONTINUOUS_METRICS, load_results
+from mjdefgrasp.analysis.results import CONTINUOUS_METRICS, TABLE_FILE, load_results
 from mjdefgrasp.dataset import schema
 from mjdefgrasp.errors import InputError
 
@@ -59,6 +60,31 @@ def _write_table(frame: pd.DataFrame, stem: pathlib.Path) -> list[str]:
   frame.to_parquet(stem.with_suffix(".parquet"), index=False)
   frame.to_csv(stem.with_suffix(".csv"), index=False)
   return [stem.with_suffix(".parquet").name, stem.with_suffix(".csv").name]
+
+
+def _inputs(results_paths: Sequence[str | pathlib.Path], config: AnalyzeConfig) -> dict:
+  """What an analysis was made from, as its manifest records it: each results directory with its
+  table's SHA-256 (a resumed eval adds rows), and the settings."""
+  tables = {}
+  for path in results_paths:
+    table = pathlib.Path(path) / TABLE_FILE
+    tables[str(pathlib.Path(path).resolve())] = hashlib.sha256(table.read_bytes()).hexdigest() if table.is_file() else None
+  settings = {
+    "importance": dataclasses.asdict(config.importance),
+    "group_by": config.group_by.value,
+    "renders": config.renders,
+  }
+  return json.loads(json.dumps({"tables": tables, "settings": settings}, default=str))
+
+
+def is_current(out_dir: str | pathlib.Path, results_paths: Sequence[str | pathlib.Path], config: AnalyzeConfig) -> bool:
+  """Whether out_dir holds an analysis of exactly these results tables with these settings."""
+  manifest_path = pathlib.Path(out_dir) / MANIFEST
+  try:
+    manifest = json.loads(manifest_path.read_text())
+  except (OSError, json.JSONDecodeError):
+    return False
+  return isinstance(manifest, dict) and manifest.get("inputs") == _inputs(results_paths, config)
 
 
 def analyze(results_paths: Sequence[str | pathlib.Path], out_dir: str | pathlib.Path, config: AnalyzeConfig = AnalyzeConfig()) -> dict:
@@ -115,6 +141,7 @@ def analyze(results_paths: Sequence[str | pathlib.Path], out_dir: str | pathlib.
 
   manifest = {
     "results": [str(pathlib.Path(p).resolve()) for p in results_paths],
+    "inputs": _inputs(results_paths, config),
     "runs": [d.run for d in results.dirs],
     "tables": files,
     "importance": "importance.parquet",

@@ -29,7 +29,7 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
   _add_common(parser)
   parser.add_argument("-o", "--output", required=True, help="HTML file to write")
   parser.add_argument("--analysis-dir", default=None, help=f"analysis folder to use or fill (default RESULTS/{_DEFAULT_SUBDIR})")
-  parser.add_argument("--reanalyze", action="store_true", help="rerun the analysis even if the folder has one")
+  parser.add_argument("--reanalyze", action="store_true", help="rerun the analysis even if the folder has one of the same results tables and settings")
 
 
 def _config(args):
@@ -63,14 +63,16 @@ def run_analyze(args) -> int:
 
 
 def run_report(args) -> int:
-  from mjdefgrasp.analysis.pipeline import MANIFEST
+  from mjdefgrasp.analysis.pipeline import is_current
   from mjdefgrasp.analysis.report import write_report
 
   output = pathlib.Path(args.output)
   if output.suffix.lower() not in (".html", ".htm"):
     raise InputError(f"{output}: the report file must end in .html")
   out_dir = pathlib.Path(args.analysis_dir) if args.analysis_dir else pathlib.Path(args.results[0]) / _DEFAULT_SUBDIR
-  if args.reanalyze or not (out_dir / MANIFEST).is_file():
+  # an analysis of other results (or of these before a resumed eval added rows), or with other
+  # settings, is redone rather than reported
+  if args.reanalyze or not is_current(out_dir, args.results, _config(args)):
     _analyze(args, out_dir)
   write_report(out_dir, output, title=f"mjdefgrasp report: {', '.join(args.results)}")
   print(f"wrote {output}")

@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   )
   parser.add_argument(
     "--warp-solver", default=None,
-    help="constraint solver on MuJoCo Warp, cg or newton (default: the scene's, cg, as on MuJoCo C)",
+    help="constraint solver on MuJoCo Warp, cg or newton (default: the scene's, as on MuJoCo C: cg below E = 1e8 Pa, newton from there on)",
   )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")

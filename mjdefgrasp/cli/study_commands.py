@@ -21,7 +21,7 @@ def add_study_arguments(parser: argparse.ArgumentParser) -> None:
   )
   parser.add_argument("--dry-run", action="store_true", help="print the units, their state and the estimated cost; run nothing")
   parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run units as Ray tasks: auto, HOST:PORT, or local")
-  parser.add_argument("--jobs", type=int, default=None, help="CPU cores to use locally (default: all)")
+  parser.add_argument("--jobs", type=int, default=None, help="CPU cores of a local mujoco study (default: all; a warp study sets its workers with --gpus and units_per_gpu)")
   parser.add_argument("--gpus", type=int, default=None, help="GPUs of a local warp study (default: all)")
   parser.add_argument(
     "--units-per-gpu", type=int, default=None,

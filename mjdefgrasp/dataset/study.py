@@ -85,7 +85,7 @@ class WarpSolverSettings:
     tolerance: constraint-solver tolerance [-] (scene: 1e-6).
     iterations: solver iteration cap [-] (scene: 1,000). A batch iterates until its slowest
       world stops, so the cap bounds every step's cost.
-    solver: "cg" or "newton" (scene: CG).
+    solver: "cg" or "newton" (scene: CG below E = 1e8 Pa, Newton from there on).
   """
 
   tolerance: float | None = None
@@ -133,7 +133,7 @@ class StudyConfig:
     protocol: the grasp protocol, with any overrides applied.
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
-    jobs: CPU cores to use locally (None: all).
+    jobs: CPU cores of a local MuJoCo C study (None: all); a Warp study runs gpu_workers() workers.
     gpus: GPUs a local Warp study uses (None: every visible one).
     units_per_gpu: Warp units run at once on each GPU, one worker process each (Ray: each task
       asks for 1/units_per_gpu of a GPU). A unit's batches of 50 to a few hundred worlds leave a

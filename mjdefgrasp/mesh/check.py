@@ -55,6 +55,7 @@ def prepare_surface(
   source: str = "mesh",
   notices: list[str] | None = None,
   element_size: float | None = None,
+  relative_element_size: float = DEFAULT_RELATIVE_ELEMENT_SIZE,
 ) -> tuple[trimesh.Trimesh, SurfaceReport]:
   """Scales, repairs and checks a surface so fTetWild can fill it.
 
@@ -64,7 +65,7 @@ def prepare_surface(
     source: name used in error messages.
     notices: receives one-line notices (simplification) for the user.
     element_size: target element edge [m] that sets the decimation target of dense surfaces;
-      None = the mesher's default relative size times the bounding-box diagonal.
+      None = relative_element_size [-] times the bounding-box diagonal (as the mesher's edge).
 
   Raises:
     InputError: NaN/inf vertices, zero extent or volume, implausible size, or a surface that
@@ -105,7 +106,7 @@ def prepare_surface(
   simplified_from = None
   if len(mesh.faces) > MAX_MESHER_FACES:
     simplified_from = len(mesh.faces)
-    edge = element_size or DEFAULT_RELATIVE_ELEMENT_SIZE * float(np.linalg.norm(mesh.extents))
+    edge = element_size or relative_element_size * float(np.linalg.norm(mesh.extents))
     target = int(np.clip(SIMPLIFIED_FACES_PER_ELEMENT_AREA * mesh.area / edge**2, MIN_SIMPLIFIED_FACES, MAX_MESHER_FACES))
     mesh = _decimate(mesh, target)
     if notices is not None:

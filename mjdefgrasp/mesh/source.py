@@ -101,7 +101,8 @@ def load_object(
 
   raw = io.load_surface(path)
   surface, report = check.prepare_surface(
-    raw, scale=scale, source=str(path), notices=notices, element_size=tetra.element_size
+    raw, scale=scale, source=str(path), notices=notices, element_size=tetra.element_size,
+    relative_element_size=tetra.relative_element_size,
   )
   result = mesher.tetrahedralize(surface, config=tetra, cache_dir=cache_dir, use_cache=use_cache, source=str(path))
   if result.cached:

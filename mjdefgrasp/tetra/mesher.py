@@ -31,8 +31,9 @@ from mjdefgrasp.tetra.tetmesh import TetMesh, oriented
 _CACHE_FORMAT = 1
 # A hand-sized object (~10 cm) at the default relative size gives a few hundred to ~2,000 nodes.
 DEFAULT_RELATIVE_ELEMENT_SIZE = 0.1
-# Elements thinner than this fraction of the target edge are slivers fTetWild failed to optimise;
-# they make the implicit solve ill-conditioned, so we report them.
+# Elements whose volume is below this fraction of the cubed bounding-box diagonal are slivers
+# fTetWild failed to optimise: they add nothing to the mass and make the implicit solve
+# ill-conditioned, so clean() drops them.
 _MIN_VOLUME_FRACTION = 1e-9
 
 

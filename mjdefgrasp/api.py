@@ -21,6 +21,7 @@ from mjdefgrasp.dataset import schema
 from mjdefgrasp.dataset.store import ResultStore, unit_name
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.grasps.io import load_grasps
+from mjdefgrasp.grasps import reach
 from mjdefgrasp.grasps.pose import GraspSet
 from mjdefgrasp.grasps.sampler import sample_antipodal
 from mjdefgrasp.material import ElasticModel, Material
@@ -61,13 +62,25 @@ def parse_tests(text: str | tuple) -> tuple[Test, ...]:
 
 
 def grasp_candidates(obj: ObjectGeometry, *, grasps: int | str | pathlib.Path | GraspSet, friction: float, seed: int) -> GraspSet:
-  """The grasp set: a GraspSet as given, a grasp file, or `grasps` antipodal samples."""
+  """The grasp set: a GraspSet as given, a grasp file, or `grasps` antipodal samples. A grasp
+  file is user input: one whose grasps close on nothing (another frame or other units than the
+  mesh) is refused; a GraspSet given in code is simulated as it is (a miss is no_contact)."""
   if isinstance(grasps, GraspSet):
     return grasps
   if isinstance(grasps, (str, pathlib.Path)):
-    return load_grasps(grasps)
+    grasp_set = load_grasps(grasps)
+    missed = np.flatnonzero(reach.misses(grasp_set.poses, obj.surface))
+    if len(missed):
+      listed = ", ".join(str(i) for i in missed[:5]) + (", ..." if len(missed) > 5 else "")
+      raise InputError(
+        f"grasp file {str(grasps)!r}: {len(missed)} of {len(grasp_set)} grasps have no part of {obj.name} between the "
+        f"fingers (grasp {listed}); poses are hand origins in the object's mesh frame, in metres"
+      )
+    return grasp_set
   if int(grasps) < 1:
     raise InputError(f"--grasps must be at least 1, got {grasps}")
+  if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    raise InputError(f"--seed must be a whole number >= 0, got {seed!r}")
   parts = rigid.convex_parts(obj.surface)
   return sample_antipodal(
     obj.surface, num_grasps=int(grasps), friction=friction, rng=np.random.default_rng(seed), collision_parts=parts
@@ -220,8 +233,9 @@ def check_warp_options(tolerance: float | None, iterations: int | None, solver: 
   tolerance: [-], > 0; iterations: cap [-], >= 1; solver: "cg" or "newton". None: the scene's.
   prefix names the settings in the message ("--warp-" for the CLI, "warp." for a study file).
   """
-  if tolerance is not None and (isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not tolerance > 0):
-    raise InputError(f"{prefix}tolerance must be > 0, got {tolerance!r}")
+  if tolerance is not None and (isinstance(tolerance, bool) or not isinstance(tolerance, (int, float))
+                                or not 0 < tolerance < float("inf")):
+    raise InputError(f"{prefix}tolerance must be a finite number > 0, got {tolerance!r}")
   if iterations is not None and (isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1):
     raise InputError(f"{prefix}iterations must be a whole number >= 1, got {iterations!r}")
   if solver is None:
@@ -285,8 +299,15 @@ def evaluate(
   backend = resolve_backend(backend, tests)
   if backend == "warp" and material.model is ElasticModel.RIGID:
     raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for a rigid object")
+  if backend == "warp":
+    from mjdefgrasp.backends import warp as warp_backend
+
+    device = warp_backend.resolve_device(device)  # before anything is written: no GPU is an input error
   warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
+  repeated = sorted({e for e in moduli if moduli.count(e) > 1})
+  if repeated:  # one (object, E) unit each: a repeat would write the same rows twice
+    raise InputError(f"Young's modulus {repeated[0]:g} Pa is given more than once")
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   unused = [name for name, value in (("tolerance", warp_tolerance), ("iterations", warp_iterations),
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]

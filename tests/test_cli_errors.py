@@ -103,6 +103,56 @@ def test_rigid_object_on_the_warp_backend_names_the_backend_that_runs_it(tmp_pat
   assert not out.exists()  # refused before anything was set up
 
 
+@pytest.mark.parametrize("case", ["beside", "in millimetres", "one of two"])
+def test_grasp_file_that_misses_the_object_one_line_exit_2(tmp_path, capsys, case):
+  top_down = np.array([0.0, 0.70710678, 0.70710678, 0.0])
+  centred = np.r_[0.0, 0.0, 0.106, top_down]  # across the prism's 3 cm side, as tests/test_pickup.py
+  poses = {
+    "beside": np.r_[0.0, 0.155, 0.106, top_down][None],
+    "in millimetres": np.r_[1000 * centred[:3], top_down][None],
+    "one of two": np.stack([centred, np.r_[0.0, 0.0, 0.3, top_down]]),
+  }[case]
+  path = tmp_path / "grasps.npy"
+  np.save(path, poses)
+  out = tmp_path / "out"
+  code, err = _run(capsys, ["eval", "prism", "--grasp-file", str(path), "--out", str(out), "--quiet"])
+  assert code == 2
+  missed = len(poses) - (case == "one of two")
+  assert len(err) == 1 and f"{missed} of {len(poses)} grasps have no part of prism between the fingers" in err[0], err
+  assert not (out / "results.parquet").exists()
+
+
+def _afile(tmp_path):
+  return _file(tmp_path / "afile", "not a folder")
+
+
+BAD_COMMANDS = {
+  # paths the file system refuses (a file where a folder must be, a folder where a file must be)
+  "build into a file's folder": lambda p: ["build", "prism", "-o", f"{_afile(p)}/s.xml"],
+  "build onto a folder": lambda p: ["build", "prism", "-o", str((p / "d.xml").mkdir() or p / "d.xml")],
+  "build --save-tet format": lambda p: ["build", "prism", "-o", str(p / "s.xml"), "--save-tet", str(p / "s.foo")],
+  "analyze a missing folder": lambda p: ["analyze", "--no-renders", str(p / "nope")],
+  "analyze a file": lambda p: ["analyze", "--no-renders", _afile(p)],
+  "report into a file's folder": lambda p: ["report", "--no-renders", str(p / "nope"), "-o", f"{_afile(p)}/r.html"],
+  "eval --seed": lambda p: ["eval", "prism", "--seed", "-1", "--out", str(p / "out")],
+  "eval --tests empty": lambda p: ["eval", "prism", "--tests", "", "--out", str(p / "out")],
+  "eval --young twice": lambda p: ["eval", "prism", "--young", "2e5,2e5", "--out", str(p / "out")],
+  "eval --warp-tolerance inf": lambda p: ["eval", "prism", "--warp-tolerance", "inf", "--out", str(p / "out")],
+  "study folder": lambda p: ["study", str((p / "s.toml").mkdir() or p / "s.toml"), "--dry-run"],
+  "study binary": lambda p: ["study", _file(p / "s.toml", b"\x89PNG\r\n\x00\xff"), "--dry-run"],
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_COMMANDS))
+def test_bad_command_one_line_exit_2_and_nothing_written(tmp_path, capsys, case):
+  argv = BAD_COMMANDS[case](tmp_path)
+  before = sorted(tmp_path.rglob("*"))
+  code, err = _run(capsys, argv)
+  assert code == 2, (case, err)
+  assert len(err) == 1 and err[0].startswith("mjdefgrasp: error:"), err
+  assert sorted(tmp_path.rglob("*")) == before, case  # no scene, analysis folder or results left
+
+
 def test_millimetre_file_builds_with_scale(tmp_path, capsys):
   path = _write(tmp_path / "mm.stl", trimesh.creation.box(extents=(40, 50, 60)))
   code = main(["build", path, "-o", str(tmp_path / "s.xml"), "--scale", "0.001", "--material", "stvk"])

@@ -103,9 +103,10 @@ def test_grasp_beside_the_object_is_no_contact(tmp_path):
 
 
 def test_reference_protocol_on_the_command_line_is_the_reference_codes_whole_battery(tmp_path):
-  # --protocol reference switches the acceleration ramps with the squeeze and pickup rules
-  grasp_file = tmp_path / "beside.npy"
-  np.save(grasp_file, BESIDE[None])
+  # --protocol reference switches the acceleration ramps with the squeeze and pickup rules (the
+  # reference's pickup ends 50 steps off the platform, so this run is short)
+  grasp_file = tmp_path / "centred.npy"
+  np.save(grasp_file, CENTRED[None])
   out = tmp_path / "out"
   argv = ["eval", "prism", "--grasp-file", str(grasp_file), "--tests", "pickup", "--out", str(out), "--quiet"]
   assert main([*argv, "--protocol", "reference"]) == 0
@@ -115,15 +116,18 @@ def test_reference_protocol_on_the_command_line_is_the_reference_codes_whole_bat
   assert run["config"]["dynamic"]["angular"]["max_acceleration"] == REFERENCE_ANGULAR.max_acceleration
   assert run["config"]["protocol"]["squeeze"]["force_rule"] == ForceRule.REFERENCE.value
   assert run["config"]["protocol"]["pickup"]["success_rule"] == PickupSuccessRule.REFERENCE_STEPS.value
+  assert pd.read_parquet(out / "results.parquet").status.tolist() == ["ok"]
 
 
 def test_warp_settings_on_mujoco_c_get_a_notice(tmp_path, capsys):
+  # the notice comes before the object is loaded: a grasp file that misses ends the run cheaply
   grasp_file = tmp_path / "beside.npy"
   np.save(grasp_file, BESIDE[None])
   argv = ["eval", "prism", "--grasp-file", str(grasp_file), "--tests", "pickup", "--out", str(tmp_path / "out"), "--quiet"]
-  assert main([*argv, "--warp-tolerance", "1e-4", "--warp-solver", "newton"]) == 0
+  assert main([*argv, "--warp-tolerance", "1e-4", "--warp-solver", "newton"]) == 2
   err = capsys.readouterr().err.strip().splitlines()
-  assert err == ["notice: the Warp solver settings (tolerance, solver) are not used: this run is on MuJoCo C"], err
+  assert err[0] == "notice: the Warp solver settings (tolerance, solver) are not used: this run is on MuJoCo C", err
+  assert len(err) == 2 and "no part of prism between the fingers" in err[1], err
 
 
 def test_same_seed_same_results(tmp_path):

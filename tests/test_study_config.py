@@ -83,12 +83,29 @@ def test_command_line_overrides(tmp_path):
     ("units_per_gpu=1.5", "units_per_gpu must be a whole number, got 1.5"),
     ("jobs=true", "jobs must be a whole number, got True"),
     ("units_per_gpu=0", "units_per_gpu must be at least 1, got 0"),
-    ("warp.tolerance=0", "warp.tolerance must be > 0, got 0.0"),
+    ("warp.tolerance=0", "warp.tolerance must be a finite number > 0, got 0.0"),
+    ("warp.tolerance=inf", "warp.tolerance cannot be inf"),
     ("warp.iterations=0", "warp.iterations must be a whole number >= 1, got 0"),
     ("warp.iterations=1.5", "warp.iterations cannot be 1.5"),
     ("warp.solver='pgs'", "warp.solver must be one of ['cg', 'newton'], got 'pgs'"),
     ("warp.tol=1e-4", "unknown setting warp.tol; known: tolerance, iterations, solver"),
     ("warp=3", "warp is a table of settings"),
+    # tables and lists of the wrong type, values out of range: named, never a traceback
+    ("material='jelly'", "material is a table of the material's settings"),
+    ("protocol=3", "protocol is a table of protocol settings"),
+    ("dynamic=5", "dynamic is a table of dynamic-test settings"),
+    ("tests=5", "tests is a list of test names"),
+    ("tests=[5]", "tests is a list of test names"),
+    ("material.poisson='abc'", "material: "),
+    ("material.colour=1", "unknown material key 'colour'"),
+    ("objects=[{source='prism', scale='abc'}]", "an object's scale is a number"),
+    ("seed=-1", "seed must be a whole number >= 0, got -1"),
+    ("protocol.pickup.hold_time=-1.0", "protocol.pickup.hold_time must be a finite number >= 0, got -1.0"),
+    ("protocol.squeeze.close_timeout=inf", "protocol.squeeze.close_timeout cannot be inf"),
+    ("protocol.squeeze.close_timeout=0.0", "protocol.squeeze.close_timeout must be a finite number > 0, got 0.0"),
+    ("protocol.settle.max_turn=0.0", "protocol.settle.max_turn must be a number > 0 (inf: no limit), got 0.0"),
+    ("dynamic.linear.jerk=0.0", "dynamic.linear.jerk must be a finite number > 0, got 0.0"),
+    ("dynamic.reorient.angles=[1.0, 0.5]", "dynamic.reorient.angles must be increasing finite angles > 0"),
   ],
 )
 def test_bad_settings_are_named(tmp_path, override, message):
@@ -105,6 +122,17 @@ def test_bad_lists(tmp_path):
     study.load_config(_write(tmp_path), overrides=['objects=["prism", "prism"]'])
   with pytest.raises(InputError, match="Young's modulus must be > 0"):
     study.load_config(_write(tmp_path), overrides=["moduli=[-1.0]"])
+
+
+@pytest.mark.parametrize("content", ["folder", b"\x89PNG\r\n\x1a\n\x00\xff\xfe"], ids=["folder", "binary"])
+def test_study_file_that_is_not_text_is_named(tmp_path, content):
+  path = tmp_path / "study.toml"
+  if content == "folder":
+    path.mkdir()
+  else:
+    path.write_bytes(content)
+  with pytest.raises(InputError, match="is a folder|not a text"):
+    study.load_config(path)
 
 
 def test_paper_preset():

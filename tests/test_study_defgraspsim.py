@@ -149,3 +149,56 @@ def test_export_refuses_inconsistent_input(tmp_path):
   bad = dict(arrays, directions=np.zeros((N, 8, 3)))
   with pytest.raises(InputError, match="reference layout needs"):
     defgraspsim.write_unit(tmp_path, table, bad, tests=("linear",))
+
+
+def _as_reference(files, edit=None):
+  """Turns our export into genuine reference files (no table of ours), then edits each (path, f)."""
+  for path in files:
+    with h5py.File(path, "a") as f:
+      del f[defgraspsim.TABLE_GROUP]
+      if edit is not None:
+        edit(path, f)
+
+
+@pytest.mark.parametrize("case", ["dataset missing", "dataset of another shape", "never run"])
+def test_import_of_files_not_in_the_reference_layout_is_named(exported, case):
+  root, files, _, _ = exported
+
+  def edit(path, f):
+    if case == "dataset missing" and "lin_acc" in path.name:
+      del f["lin_acc_fail_accs"]
+    elif case == "dataset of another shape" and "reorient" in path.name:
+      del f["reorientation_meshes"]
+      f["reorientation_meshes"] = np.zeros((N, 5))
+    elif case == "never run":
+      for name in schema.ARRAY_SHAPES:
+        if name in f:
+          f[name][...] = 0.0
+
+  _as_reference(files, edit)
+  message = {"dataset missing": "no dataset 'lin_acc_fail_accs', which a DefGraspSim lin_acc file has",
+             "dataset of another shape": "datasets of another shape than a DefGraspSim reorient file's",
+             "never run": "the result files hold no finished grasp"}[case]
+  with pytest.raises(InputError, match=message):
+    defgraspsim.import_results(root)
+
+
+def test_import_command_refuses_a_bad_friction_or_output_name(exported, tmp_path):
+  root, _, _, _ = exported
+  for argv, message in (([str(root), "--friction", "-1"], "--friction must be a finite number >= 0"),
+                        ([str(root), "--friction", "inf"], "--friction must be a finite number >= 0"),
+                        ([str(root), "--out", str(tmp_path / "table.csv")], "name it \\*.parquet")):
+    parser = __import__("argparse").ArgumentParser()
+    study_commands.add_import_arguments(parser)
+    with pytest.raises(InputError, match=message):
+      study_commands.run_import(parser.parse_args(argv))
+  assert not (tmp_path / "table.csv").exists()
+
+
+def test_import_refuses_a_file_name_that_gives_no_material(exported):
+  root, files, _, _ = exported
+  _as_reference(files)
+  path = files[0]
+  path.rename(path.with_name(path.name.replace("_2e5_", "_nan_").replace("_2e9_", "_nan_")))
+  with pytest.raises(InputError, match="the file name gives E = nan Pa"):
+    defgraspsim.import_results(root)

@@ -90,10 +90,10 @@ def is_current(out_dir: str | pathlib.Path, results_paths: Sequence[str | pathli
 def analyze(results_paths: Sequence[str | pathlib.Path], out_dir: str | pathlib.Path, config: AnalyzeConfig = AnalyzeConfig()) -> dict:
   """Runs the whole analysis; returns the manifest (also written to out_dir/analysis.json)."""
   out_dir = pathlib.Path(out_dir)
-  out_dir.mkdir(parents=True, exist_ok=True)
   timings = {}
   start = time.perf_counter()
-  results = load_results(results_paths)
+  results = load_results(results_paths)  # before any folder is made: a bad results path leaves nothing
+  out_dir.mkdir(parents=True, exist_ok=True)
   table = results.table
 
   t = time.perf_counter()

@@ -71,7 +71,10 @@ def run(args) -> int:
   grasps = args.grasp_file if args.grasp_file else (args.grasps if args.grasps is not None else DEFAULT_GRASPS)
   # `mjdefgrasp eval` alone is the quick demo (pickup of a few grasps on the default prism);
   # naming an object runs the whole battery unless --tests says otherwise.
-  tests = args.tests or (QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS))
+  if args.tests is not None:
+    tests = args.tests  # as given: an empty --tests "" is an error, not the default
+  else:
+    tests = QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS)
   obj = args.object or DEFAULT_OBJECT
   paper = args.protocol == "paper"
   protocol = ProtocolConfig() if paper else ProtocolConfig.reference()

@@ -107,6 +107,10 @@ def _run_build(args) -> int:
   output = pathlib.Path(args.output)
   if output.suffix.lower() != ".xml":
     raise InputError(f"{output}: the scene file must end in .xml")
+  if args.save_tet and pathlib.Path(args.save_tet).suffix.lower() not in io.TET_WRITE_SUFFIXES:
+    # checked before the scene is written, so a bad name leaves no half of the output
+    raise InputError(f"{args.save_tet}: cannot write tetrahedral mesh format {pathlib.Path(args.save_tet).suffix!r}; "
+                     f"use {', '.join(io.TET_WRITE_SUFFIXES)}")
   obj = load_object(
     args.object, scale=args.scale, tetra=TetraConfig(element_size=args.element_size), use_cache=not args.no_cache
   )
@@ -130,6 +134,11 @@ def main(argv: list[str] | None = None) -> int:
     return args.run(args)
   except InputError as exc:
     print(f"mjdefgrasp: error: {exc}", file=sys.stderr)
+    return InputError.exit_code
+  except OSError as exc:
+    # the file system refused a path the user gave (a file where a folder must be, no permission)
+    where = f"{exc.filename}: " if exc.filename else ""
+    print(f"mjdefgrasp: error: {where}{exc.strerror or exc}", file=sys.stderr)
     return InputError.exit_code
   except KeyboardInterrupt:
     print("mjdefgrasp: interrupted", file=sys.stderr)

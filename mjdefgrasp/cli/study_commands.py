@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 
@@ -66,8 +67,12 @@ def add_import_arguments(parser: argparse.ArgumentParser) -> None:
 def run_import(args) -> int:
   from mjdefgrasp.dataset import defgraspsim, study
 
-  table = defgraspsim.import_results(args.directory, friction=args.friction)
   out = pathlib.Path(args.out)
+  if out.suffix.lower() != ".parquet":
+    raise InputError(f"{out}: the imported table is written as Parquet; name it *.parquet")
+  if not (math.isnan(args.friction) or 0 <= args.friction < math.inf):  # NaN: not recorded by the reference
+    raise InputError(f"--friction must be a finite number >= 0, got {args.friction}")
+  table = defgraspsim.import_results(args.directory, friction=args.friction)
   try:
     out.parent.mkdir(parents=True, exist_ok=True)
     study.atomic_write(out, lambda p: table.to_parquet(p, index=False))

@@ -215,7 +215,8 @@ def import_results(directory: str | pathlib.Path, *, friction: float = np.nan) -
   for key, rows in derived.items():
     if key in ours:
       continue  # our own export of the same unit is authoritative
-    frames.append(pd.DataFrame(list(rows.values())))
+    if rows:  # a file of never-run grasps (all-zero meshes) adds no rows
+      frames.append(pd.DataFrame(list(rows.values())))
   if not frames:
     raise InputError(f"{directory}: the result files hold no finished grasp")
   return normalize_table(pd.concat(frames, ignore_index=True))
@@ -234,6 +235,9 @@ def _read_file(path: pathlib.Path, *, friction: float):
     young, density, poisson = float(match["young"]), float(match["density"]), float(match["poisson"])
   except ValueError:
     raise InputError(f"{path}: cannot read density, E and Poisson ratio from the file name") from None
+  if not (0 < young < np.inf and 0 < density < np.inf and -1 < poisson < 0.5):
+    raise InputError(f"{path}: the file name gives E = {young:g} Pa, density {density:g} kg/m^3, Poisson ratio "
+                     f"{poisson:g}; expected E and density > 0 and -1 < Poisson ratio < 0.5")
   object_name = match["object"]
   try:
     f = h5py.File(path, "r")
@@ -246,7 +250,14 @@ def _read_file(path: pathlib.Path, *, friction: float):
       table = pd.DataFrame({c: group[c].asstr()[()] if c in TEXT_COLUMNS else group[c][()] for c in group})
       return key, normalize_table(table)
     data = {_MODE_DATASET_ALIASES.get(k, k): f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
-  return key, _derive_rows(data, mode=mode, object_name=object_name, young=young, density=density, poisson=poisson, friction=friction)
+  try:
+    rows = _derive_rows(data, mode=mode, object_name=object_name, young=young, density=density, poisson=poisson,
+                        friction=friction)
+  except KeyError as exc:
+    raise InputError(f"{path}: no dataset {exc.args[0]!r}, which a DefGraspSim {mode} file has") from None
+  except (IndexError, ValueError, TypeError) as exc:
+    raise InputError(f"{path}: datasets of another shape than a DefGraspSim {mode} file's ({exc})") from None
+  return key, rows
 
 
 def _derive_rows(data: dict, *, mode: str, object_name: str, young: float, density: float, poisson: float, friction: float) -> dict[int, dict]:

@@ -248,9 +248,13 @@ def load_config(path: str | pathlib.Path | None = None, *, preset: str | None = 
     path = pathlib.Path(path)
     base = path.resolve().parent
   try:
-    data = tomllib.loads(path.read_text())
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
   except FileNotFoundError:
     raise InputError(f"{path}: no such study file") from None
+  except IsADirectoryError:
+    raise InputError(f"{path}: is a folder, not a study file") from None
+  except UnicodeDecodeError:
+    raise InputError(f"{path}: not a text (UTF-8 TOML) study file") from None
   except tomllib.TOMLDecodeError as exc:
     raise InputError(f"{path}: not valid TOML ({exc})") from None
   for item in overrides:
@@ -292,50 +296,59 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     if isinstance(item, str):
       objects.append(ObjectSpec(source=resolve(item)))
     elif isinstance(item, dict) and "source" in item and set(item) <= {"source", "scale"}:
-      objects.append(ObjectSpec(source=resolve(str(item["source"])), scale=float(item.get("scale", 1.0))))
+      scale = item.get("scale", 1.0)
+      if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+        raise InputError(f"{source}: an object's scale is a number (mesh file units to metres), got {scale!r}")
+      objects.append(ObjectSpec(source=resolve(str(item["source"])), scale=float(scale)))
     else:
       raise InputError(f"{source}: each object is a name/path or a table {{source = ..., scale = ...}}, got {item!r}")
   try:
     moduli = tuple(float(e) for e in _as_list(data.get("moduli"), "moduli"))
   except (TypeError, ValueError):
     raise InputError(f"{source}: moduli must be numbers in Pa") from None
-  material_table = dict(data.get("material", {}))
+  material_table = _table(data, "material", "the material's settings (poisson, density, friction, ...)", source=source)
   if "young" in material_table:
     raise InputError(f"{source}: give Young's moduli as the top-level list 'moduli', not material.young")
+  fields = [f.name for f in dataclasses.fields(Material) if f.name != "young"]
+  unknown_material = sorted(set(material_table) - set(fields))
+  if unknown_material:
+    raise InputError(f"{source}: unknown material key {unknown_material[0]!r}; known: {', '.join(fields)}")
   try:
     material = Material(**material_table)
-  except TypeError:
-    fields = ", ".join(f.name for f in dataclasses.fields(Material) if f.name != "young")
-    raise InputError(f"{source}: unknown material key; known: {fields}") from None
+  except (TypeError, ValueError) as exc:
+    raise InputError(f"{source}: material: {exc}") from None
   grasps = data.get("grasps", 50)
   if isinstance(grasps, str):
     grasps = resolve(grasps)
   elif not isinstance(grasps, int) or isinstance(grasps, bool):
     raise InputError(f"{source}: grasps must be a count or a grasp file, got {grasps!r}")
   tests = data.get("tests", ["pickup"])
-  tests = tuple(t.strip().lower() for t in (tests.split(",") if isinstance(tests, str) else tests))
+  tests = tests.split(",") if isinstance(tests, str) else tests
+  if not isinstance(tests, (list, tuple)) or not all(isinstance(t, str) for t in tests):
+    raise InputError(f"{source}: tests is a list of test names (pickup, reorient, linear, angular), got {data.get('tests')!r}")
+  tests = tuple(t.strip().lower() for t in tests)
   try:
     backend = Backend(str(data.get("backend", "mujoco")).lower())
   except ValueError:
     raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
-  warp_table = data.get("warp", {})
-  if not isinstance(warp_table, dict):
-    raise InputError(f"{source}: warp is a table of settings (tolerance, iterations, solver), got {warp_table!r}")
-  warp = _replace(WarpSolverSettings(), dict(warp_table), where="warp.", source=source)
-  protocol_table = dict(data.get("protocol", {}))
+  warp_table = _table(data, "warp", "settings (tolerance, iterations, solver)", source=source)
+  warp = _replace(WarpSolverSettings(), warp_table, where="warp.", source=source)
+  protocol_table = _table(data, "protocol", "protocol settings (preset, pickup.hold_time, ...)", source=source)
   # the preset names the reference code's whole battery, its acceleration ramps included
   reference = protocol_table.get("preset") == "reference"
   protocol = protocol_from_dict(protocol_table, source=source)
   dynamic_base = DynamicConfig.reference() if reference else DynamicConfig()
-  dynamic = _replace(dynamic_base, dict(data.get("dynamic", {})), where="dynamic.", source=source)
+  dynamic = _replace(dynamic_base, _table(data, "dynamic", "dynamic-test settings (fork_delay, linear, ...)", source=source),
+                     where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
 
-  def count(key: str, default: int | None, *, zero_is_default: bool = False) -> int | None:
+  def count(key: str, default: int | None, *, zero_is_default: bool = False, minimum: int | None = None) -> int | None:
     value = data.get(key)
     if value is None:
       return default
-    if not isinstance(value, int) or isinstance(value, bool):
-      raise InputError(f"{source}: {key} must be a whole number, got {value!r}")
+    if not isinstance(value, int) or isinstance(value, bool) or (minimum is not None and value < minimum):
+      at_least = "" if minimum is None else f" >= {minimum}"
+      raise InputError(f"{source}: {key} must be a whole number{at_least}, got {value!r}")
     return default if zero_is_default and value == 0 else value
 
   return StudyConfig(
@@ -344,7 +357,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     material=material,
     grasps=grasps,
     tests=tests,
-    seed=count("seed", 0),
+    seed=count("seed", 0, minimum=0),
     backend=backend,
     warp=warp,
     protocol=protocol,
@@ -355,6 +368,14 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     units_per_gpu=count("units_per_gpu", 1),
     moduli_per_call=count("moduli_per_call", 1) or None,  # 0: all of an object's moduli
   )
+
+
+def _table(data: dict, key: str, what: str, *, source: str) -> dict:
+  """data[key] as a (copied) dict, {} when absent; InputError when it is not a table."""
+  value = data.get(key, {})
+  if not isinstance(value, dict):
+    raise InputError(f"{source}: {key} is a table of {what}, got {value!r}")
+  return dict(value)
 
 
 def _as_list(value, name: str) -> list:
@@ -393,7 +414,10 @@ def _replace(obj, overrides: dict, *, where: str, source: str):
       changes[key] = tuple(value)
     else:
       changes[key] = _coerce(value, hints.get(key), name=f"{where}{key}", source=source)
-  return dataclasses.replace(obj, **changes)
+  try:
+    return dataclasses.replace(obj, **changes)
+  except InputError as exc:  # a value out of its range (the dataclass's own check)
+    raise InputError(f"{source}: {where}{exc}") from None
 
 
 def _coerce(value, hint, *, name: str, source: str):

@@ -151,6 +151,9 @@ def _read_medit(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
   return sections["Vertices"][:, :3], sections["Tetrahedra"][:, :4].astype(np.int64) - 1
 
 
+TET_WRITE_SUFFIXES = (".msh", ".mesh", ".tet")
+
+
 def save_tetmesh(mesh: TetMesh, path: str | pathlib.Path) -> pathlib.Path:
   """Writes ``.msh`` (gmsh 2.2 ASCII, the layout MuJoCo's flexcomp type="gmsh" reads), ``.mesh`` or ``.tet``."""
   path = pathlib.Path(path)
@@ -162,7 +165,7 @@ def save_tetmesh(mesh: TetMesh, path: str | pathlib.Path) -> pathlib.Path:
   elif suffix == ".mesh":
     text = _medit_text(mesh)
   else:
-    raise InputError(f"{path}: cannot write tetrahedral mesh format {suffix!r}; use .msh, .mesh or .tet")
+    raise InputError(f"{path}: cannot write tetrahedral mesh format {suffix!r}; use {', '.join(TET_WRITE_SUFFIXES)}")
   path.write_text(text)
   return path
 

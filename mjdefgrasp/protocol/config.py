@@ -10,6 +10,9 @@ import dataclasses
 import enum
 import math
 
+from mjdefgrasp.errors import InputError
+from mjdefgrasp.protocol.checks import require
+
 
 class ForceRule(enum.Enum):
   """How the target squeezing force F_p follows from the object."""
@@ -58,6 +61,11 @@ class SqueezeConfig:
   squeeze_timeout: float = 2.0
   max_finger_force: float = 100.0
 
+  def __post_init__(self):
+    require(self, positive=("safety_factor", "closing_speed", "speed_gain", "tolerance", "close_timeout",
+                            "squeeze_timeout", "max_finger_force"),
+            non_negative=("contact_force", "force_ramp_time", "integral_gain", "filter_time_constant", "settle_window"))
+
   def target_force(self, *, mass: float, friction: float, young: float, gravity: float) -> float:
     """F_p, the total squeezing force [N] (each finger's set point is F_p / 2)."""
     weight_over_mu = mass * gravity / max(friction, 1e-9)
@@ -87,6 +95,11 @@ class PickupConfig:
   reference_steps: int = 50
   contact_loss_grace: float = 0.02
 
+  def __post_init__(self):
+    require(self, positive=("platform_speed", "platform_drop"), non_negative=("hold_time", "contact_loss_grace"))
+    if isinstance(self.reference_steps, bool) or not isinstance(self.reference_steps, int) or self.reference_steps < 1:
+      raise InputError(f"reference_steps must be a whole number >= 1, got {self.reference_steps!r}")
+
   @property
   def lowering_time(self) -> float:
     return self.platform_drop / self.platform_speed
@@ -110,6 +123,9 @@ class SettleConfig:
   max_turn: float = math.radians(3.0)
   max_slide: float = 0.003
 
+  def __post_init__(self):
+    require(self, non_negative=("time", "max_time"), limits=("max_speed", "max_turn", "max_slide"))
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DivergenceConfig:
@@ -123,6 +139,9 @@ class DivergenceConfig:
 
   max_node_speed: float = 5.0
   max_node_distance: float = 0.5
+
+  def __post_init__(self):
+    require(self, limits=("max_node_speed", "max_node_distance"))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

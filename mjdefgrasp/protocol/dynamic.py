@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 
 import numpy as np
+
+from mjdefgrasp.errors import InputError
+from mjdefgrasp.protocol.checks import require
 
 
 class DynamicTest(enum.Enum):
@@ -38,6 +42,14 @@ class ReorientConfig:
   max_force_factor: float = 10.0
   min_patch_length: float = 1e-3
 
+  def __post_init__(self):
+    require(self, positive=("angular_speed", "slip_safety", "max_force_factor"),
+            non_negative=("spin_up_time", "min_patch_length"))
+    angles = np.asarray(self.angles, dtype=object)
+    if (angles.ndim != 1 or len(angles) == 0 or not all(isinstance(a, (int, float)) and math.isfinite(a) for a in angles)
+        or not np.all(np.diff(np.asarray(angles, dtype=float)) > 0) or not float(angles[0]) > 0):
+      raise InputError(f"angles must be increasing finite angles > 0 [rad], got {self.angles!r}")
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class AccelerationConfig:
@@ -50,6 +62,9 @@ class AccelerationConfig:
   jerk: float
   max_acceleration: float
   hold_at_max: float = 0.05
+
+  def __post_init__(self):
+    require(self, positive=("jerk", "max_acceleration"), non_negative=("hold_at_max",))
 
   @property
   def duration(self) -> float:
@@ -75,6 +90,9 @@ class DynamicConfig:
   linear: AccelerationConfig = PAPER_LINEAR
   angular: AccelerationConfig = PAPER_ANGULAR
   fork_delay: float = 0.2
+
+  def __post_init__(self):
+    require(self, non_negative=("fork_delay",))
 
   @classmethod
   def reference(cls) -> DynamicConfig:

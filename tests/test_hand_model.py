@@ -192,6 +192,7 @@ def test_finger_force_cap_beyond_the_motor_range_is_refused():
   from mjdefgrasp.scene.build import build_scene
 
   scene = build_scene(load_object("prism"), Material(young=2e5))
-  for cap in (1.5 * mjcf.FINGER_FORCE_MAX, 0.0):
-    with pytest.raises(InputError, match=rf"max_finger_force must be in \(0, {mjcf.FINGER_FORCE_MAX:g}\] N"):
-      mujoco_c.prepare(scene, ProtocolConfig(squeeze=SqueezeConfig(max_finger_force=cap)))
+  with pytest.raises(InputError, match=rf"max_finger_force must be in \(0, {mjcf.FINGER_FORCE_MAX:g}\] N"):
+    mujoco_c.prepare(scene, ProtocolConfig(squeeze=SqueezeConfig(max_finger_force=1.5 * mjcf.FINGER_FORCE_MAX)))
+  with pytest.raises(InputError, match="max_finger_force must be a finite number > 0"):
+    SqueezeConfig(max_finger_force=0.0)

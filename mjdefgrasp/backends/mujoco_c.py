@@ -28,7 +28,7 @@ from mjdefgrasp.metrics.features import GraspFeatures, grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol import settle as settle_law
 from mjdefgrasp.protocol import squeeze as squeeze_law
-from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig, SettleConfig
+from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig, SettleConfig, SqueezeConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration, slip_force
 from mjdefgrasp.scene.build import FLEX_NAME, Scene
@@ -127,7 +127,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig) -> GraspModel:
   return dataclasses.replace(gm, pre_contact_positions=node_positions(gm, data))
 
 
-def _check_finger_force_cap(model: mujoco.MjModel, ids, squeeze) -> None:
+def _check_finger_force_cap(model: mujoco.MjModel, ids: HandIds, squeeze: SqueezeConfig) -> None:
   """The controllers clip each finger's command at squeeze.max_finger_force [N]; MuJoCo clamps it
   at the motor's ctrlrange, so a cap above that range would be silently lower than asked."""
   motor_range = float(model.actuator_ctrlrange[ids.finger_actuators, 1].min())
@@ -335,7 +335,6 @@ class GraspRun:
       spread = np.linalg.norm(data.flexvert_xpos - self.pose[:3], axis=1).max()
       if spread > limits.max_node_distance:
         raise _Diverged(f"runaway: object nodes {spread:.3g} m from the hand")
-
 
 
 def at_iteration_cap(model: mujoco.MjModel, data: mujoco.MjData) -> bool:

@@ -19,12 +19,12 @@ import pandas as pd
 
 from mjdefgrasp.dataset import schema
 from mjdefgrasp.dataset.store import ResultStore, unit_name
-from mjdefgrasp.errors import InputError
+from mjdefgrasp.errors import InputError, notice
 from mjdefgrasp.grasps.io import load_grasps
 from mjdefgrasp.grasps import reach
 from mjdefgrasp.grasps.pose import GraspSet
 from mjdefgrasp.grasps.sampler import sample_antipodal
-from mjdefgrasp.material import ElasticModel, Material
+from mjdefgrasp.material import Material
 from mjdefgrasp.mesh.source import ObjectGeometry, load_object
 from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
@@ -221,11 +221,6 @@ def _arrays(result) -> dict[str, np.ndarray]:
   return arrays
 
 
-def _notice(text: str) -> None:
-  """A one-line note to the user on stderr (a setting not used, a mesh simplified)."""
-  print(f"notice: {text}", file=sys.stderr)
-
-
 def check_warp_options(tolerance: float | None, iterations: int | None, solver: str | None, *,
                        prefix: str = "--warp-") -> str | None:
   """Raises InputError for a Warp solver setting that makes no sense; returns the solver's name.
@@ -291,18 +286,18 @@ def evaluate(
       C). A batch iterates until its slowest world stops, so one world at the cap sets every
       world's step cost; the steps that reach it are counted per world (solver_warnings).
     warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, as on
-      MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there on). Both minimize the same convex problem; Newton takes far fewer iterations.
+      MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there on). Both
+      minimize the same convex problem; Newton takes far fewer iterations.
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
   tests = parse_tests(tests)
   backend = resolve_backend(backend, tests)
-  if backend == "warp" and material.model is ElasticModel.RIGID:
-    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for a rigid object")
-  if backend == "warp":
+  if backend == "warp":  # refused before anything is written: a rigid object, no GPU
     from mjdefgrasp.backends import warp as warp_backend
 
-    device = warp_backend.resolve_device(device)  # before anything is written: no GPU is an input error
+    warp_backend.require_deformable(material)
+    device = warp_backend.resolve_device(device)
   warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
   moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
   repeated = sorted({e for e in moduli if moduli.count(e) > 1})
@@ -312,10 +307,10 @@ def evaluate(
   unused = [name for name, value in (("tolerance", warp_tolerance), ("iterations", warp_iterations),
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]
   if unused:
-    _notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
+    notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
-  for notice in obj.notices:
-    _notice(notice)
+  for text in obj.notices:
+    notice(text)
   grasp_set = grasp_candidates(obj, grasps=grasps, friction=material.friction, seed=seed)
   out_dir = pathlib.Path(out) if out is not None else pathlib.Path(tempfile.mkdtemp(prefix="mjdefgrasp-"))
   config = {
@@ -437,11 +432,11 @@ def _evaluate_on_warp(
   dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.battery_steps). The
   (object, E) batteries of the call run side by side (warp.run_concurrently): one battery's
   batches of 50 to a few hundred worlds leave a large card mostly idle. Each unit's grasps are
-  saved as its battery ends, so a killed run keeps the units that finished."""
+  saved as its battery ends, so a killed run keeps the units that finished. device: as
+  evaluate resolved it (warp.resolve_device)."""
   from mjdefgrasp.backends import warp as warp_backend
   from mjdefgrasp.backends import warp_dynamic
 
-  device = warp_backend.resolve_device(device)
   units = list(dict.fromkeys(u for u, _ in tasks))
   ids = {unit: [i for u, i in tasks if u == unit] for unit in units}
   prepared = {unit: warp_backend.prepare(scenes[unit], protocol) for unit in units}

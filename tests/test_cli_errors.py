@@ -105,12 +105,12 @@ def test_rigid_object_on_the_warp_backend_names_the_backend_that_runs_it(tmp_pat
 
 @pytest.mark.parametrize("case", ["beside", "in millimetres", "one of two"])
 def test_grasp_file_that_misses_the_object_one_line_exit_2(tmp_path, capsys, case):
-  top_down = np.array([0.0, 0.70710678, 0.70710678, 0.0])
-  centred = np.r_[0.0, 0.0, 0.106, top_down]  # across the prism's 3 cm side, as tests/test_pickup.py
+  from test_pickup import BESIDE, CENTRED, TOP_DOWN
+
   poses = {
-    "beside": np.r_[0.0, 0.155, 0.106, top_down][None],
-    "in millimetres": np.r_[1000 * centred[:3], top_down][None],
-    "one of two": np.stack([centred, np.r_[0.0, 0.0, 0.3, top_down]]),
+    "beside": BESIDE[None],
+    "in millimetres": np.r_[1000 * CENTRED[:3], TOP_DOWN][None],
+    "one of two": np.stack([CENTRED, np.r_[0.0, 0.0, 0.3, TOP_DOWN]]),
   }[case]
   path = tmp_path / "grasps.npy"
   np.save(path, poses)

@@ -17,10 +17,8 @@ from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.mesh.source import load_object
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig
 from mjdefgrasp.scene.build import build_scene
+from test_pickup import BESIDE, CENTRED  # BESIDE: the fingers close on nothing
 
-TOP_DOWN = np.array([0.0, 0.70710678, 0.70710678, 0.0])
-CENTRED = np.r_[0.0, 0.0, 0.106, TOP_DOWN]
-BESIDE = np.r_[0.0, 0.10 + 0.015 + 0.04, 0.106, TOP_DOWN]  # the fingers close on nothing
 SHORT = ProtocolConfig(pickup=PickupConfig(hold_time=0.2))
 
 

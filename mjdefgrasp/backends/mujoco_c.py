@@ -131,7 +131,7 @@ def _check_finger_force_cap(model: mujoco.MjModel, ids: HandIds, squeeze: Squeez
   """The controllers clip each finger's command at squeeze.max_finger_force [N]; MuJoCo clamps it
   at the motor's ctrlrange, so a cap above that range would be silently lower than asked."""
   motor_range = float(model.actuator_ctrlrange[ids.finger_actuators, 1].min())
-  if not 0.0 < squeeze.max_finger_force <= motor_range:
+  if squeeze.max_finger_force > motor_range:  # > 0 is SqueezeConfig's own check
     raise InputError(f"squeeze.max_finger_force must be in (0, {motor_range:g}] N (the hand's finger motor range), "
                      f"got {squeeze.max_finger_force:g} N")
 

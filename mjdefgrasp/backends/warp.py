@@ -56,7 +56,7 @@ from mjdefgrasp.hand import control
 from mjdefgrasp.hand.attach import attach_hand
 from mjdefgrasp.hand.control import hand_bodies
 from mjdefgrasp.hand.geometry import FRANKA
-from mjdefgrasp.material import ElasticModel
+from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.metrics.deformation import max_deformation
 from mjdefgrasp.metrics.features import grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
@@ -189,6 +189,12 @@ def cuda_available() -> bool:
   return wp.is_cuda_available()
 
 
+def require_deformable(material: Material) -> None:
+  """Raises InputError for a rigid material: this backend simulates flex objects only."""
+  if material.model is ElasticModel.RIGID:
+    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for a rigid object")
+
+
 def resolve_device(device: str | Device) -> str:
   try:
     device = Device(device)
@@ -281,8 +287,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig, *, grasp_model: mujoco_c.Gra
 
   grasp_model: the scene's `mujoco_c.prepare` result, when the caller has it (skips the settle).
   """
-  if scene.material.model is ElasticModel.RIGID:
-    raise InputError("the warp backend runs deformable (flex) objects only; use --backend mujoco for rigid")
+  require_deformable(scene.material)
   gm = grasp_model if grasp_model is not None else mujoco_c.prepare(scene, protocol)
   spec = load_spec(scene)
   attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")

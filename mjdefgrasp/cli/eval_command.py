@@ -61,8 +61,7 @@ def _moduli(text: str | None) -> tuple[float, ...]:
 def run(args) -> int:
   from mjdefgrasp.api import ALL_TESTS, evaluate
   from mjdefgrasp.cli.main import _material_from_args
-  from mjdefgrasp.protocol.config import ProtocolConfig
-  from mjdefgrasp.protocol.dynamic import DynamicConfig
+  from mjdefgrasp.protocol import presets
 
   moduli = _moduli(args.young)
   material = _material_from_args(args, moduli[0])
@@ -76,9 +75,7 @@ def run(args) -> int:
   else:
     tests = QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS)
   obj = args.object or DEFAULT_OBJECT
-  paper = args.protocol == "paper"
-  protocol = ProtocolConfig() if paper else ProtocolConfig.reference()
-  dynamic = DynamicConfig() if paper else DynamicConfig.reference()
+  protocol, dynamic = presets.battery(args.protocol)
   table = evaluate(
     obj,
     young=moduli,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mjdefgrasp.errors import InputError
+from mjdefgrasp.errors import InputError, notice
 
 
 class _Parser(argparse.ArgumentParser):
@@ -114,8 +114,8 @@ def _run_build(args) -> int:
   obj = load_object(
     args.object, scale=args.scale, tetra=TetraConfig(element_size=args.element_size), use_cache=not args.no_cache
   )
-  for notice in obj.notices:
-    print(f"notice: {notice}", file=sys.stderr)
+  for text in obj.notices:
+    notice(text)
   scene = build_scene(obj, material, asset_prefix=output.stem)
   load_model(scene)  # compile once so a scene that MuJoCo rejects is never written
   scene.write(output)

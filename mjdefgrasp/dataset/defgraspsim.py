@@ -27,6 +27,7 @@ from mjdefgrasp._files import atomic_write
 from mjdefgrasp.dataset import schema
 from mjdefgrasp.dataset.store import number_text
 from mjdefgrasp.errors import InputError
+from mjdefgrasp.material import Material
 
 NUM_DIRECTIONS = 16  # D: the regular directions of PROTOCOL.md
 REORIENT_STATES = 4  # orientations recorded per direction (π/4, π/2, 3π/4, π)
@@ -235,9 +236,11 @@ def _read_file(path: pathlib.Path, *, friction: float):
     young, density, poisson = float(match["young"]), float(match["density"]), float(match["poisson"])
   except ValueError:
     raise InputError(f"{path}: cannot read density, E and Poisson ratio from the file name") from None
-  if not (0 < young < np.inf and 0 < density < np.inf and -1 < poisson < 0.5):
+  try:
+    Material(young=young, density=density, poisson=poisson)  # the package's own material checks
+  except InputError as exc:
     raise InputError(f"{path}: the file name gives E = {young:g} Pa, density {density:g} kg/m^3, Poisson ratio "
-                     f"{poisson:g}; expected E and density > 0 and -1 < Poisson ratio < 0.5")
+                     f"{poisson:g} ({exc})") from None
   object_name = match["object"]
   try:
     f = h5py.File(path, "r")

@@ -47,6 +47,7 @@ from mjdefgrasp.dataset import defgraspsim
 from mjdefgrasp.dataset.store import unit_name
 from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import Material
+from mjdefgrasp.protocol import presets
 from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.dynamic import DynamicConfig
 from mjdefgrasp.scene.load import NODE_MASS_MODEL
@@ -333,11 +334,14 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
   warp_table = _table(data, "warp", "settings (tolerance, iterations, solver)", source=source)
   warp = _replace(WarpSolverSettings(), warp_table, where="warp.", source=source)
+  # ``preset = "paper" | "reference"`` sets both tables' base; their other keys override it
   protocol_table = _table(data, "protocol", "protocol settings (preset, pickup.hold_time, ...)", source=source)
-  # the preset names the reference code's whole battery, its acceleration ramps included
-  reference = protocol_table.get("preset") == "reference"
-  protocol = protocol_from_dict(protocol_table, source=source)
-  dynamic_base = DynamicConfig.reference() if reference else DynamicConfig()
+  preset = str(protocol_table.pop("preset", "paper"))
+  try:
+    protocol_base, dynamic_base = presets.battery(preset)
+  except InputError:
+    raise InputError(f"{source}: protocol.preset must be 'paper' or 'reference', got {preset!r}") from None
+  protocol = _replace(protocol_base, protocol_table, where="protocol.", source=source)
   dynamic = _replace(dynamic_base, _table(data, "dynamic", "dynamic-test settings (fork_delay, linear, ...)", source=source),
                      where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
@@ -382,18 +386,6 @@ def _as_list(value, name: str) -> list:
   if value is None:
     raise InputError(f"the study needs '{name}'")
   return list(value) if isinstance(value, (list, tuple)) else [value]
-
-
-def protocol_from_dict(table: dict, *, source: str = "study") -> ProtocolConfig:
-  """``preset = "paper" | "reference"`` plus nested overrides such as ``pickup.hold_time``."""
-  preset = str(table.pop("preset", "paper"))
-  if preset == "paper":
-    protocol = ProtocolConfig()
-  elif preset == "reference":
-    protocol = ProtocolConfig.reference()
-  else:
-    raise InputError(f"{source}: protocol.preset must be 'paper' or 'reference', got {preset!r}")
-  return _replace(protocol, table, where="protocol.", source=source)
 
 
 def _replace(obj, overrides: dict, *, where: str, source: str):

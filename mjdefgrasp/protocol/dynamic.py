@@ -45,9 +45,9 @@ class ReorientConfig:
   def __post_init__(self):
     require(self, positive=("angular_speed", "slip_safety", "max_force_factor"),
             non_negative=("spin_up_time", "min_patch_length"))
-    angles = np.asarray(self.angles, dtype=object)
-    if (angles.ndim != 1 or len(angles) == 0 or not all(isinstance(a, (int, float)) and math.isfinite(a) for a in angles)
-        or not np.all(np.diff(np.asarray(angles, dtype=float)) > 0) or not float(angles[0]) > 0):
+    numbers = len(self.angles) > 0 and all(
+      isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in self.angles)
+    if not (numbers and self.angles[0] > 0 and all(a < b for a, b in zip(self.angles, self.angles[1:]))):
       raise InputError(f"angles must be increasing finite angles > 0 [rad], got {self.angles!r}")
 
 

@@ -199,3 +199,81 @@ def test_object_that_topples_on_the_platform_one_line_exit_2(tmp_path, capsys):
   assert code == 2
   assert len(err) == 1 and "turned" in err[0] and "pose it rests in" in err[0], err
   assert not list(out.rglob("*.parquet"))
+
+
+def _closed_port() -> int:
+  # a port just given up by this process: nothing listens there
+  import socket
+
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("address", ["bogus:99999", "closed local port"])
+def test_study_on_an_unreachable_ray_address_fails_fast_and_writes_nothing(tmp_path, address):
+  address = f"127.0.0.1:{_closed_port()}" if address == "closed local port" else address
+  config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')
+  # a subprocess, so that Ray's endless connect (the defect this guards against) fails the test rather than blocks it
+  proc = subprocess.run(
+    [sys.executable, "-m", "mjdefgrasp", "study", config, "--ray", address, "--quiet"], capture_output=True, text=True, timeout=60
+  )
+  err = proc.stderr.strip().splitlines()
+  assert proc.returncode == 2, proc.stderr
+  assert len(err) == 1 and err[0].startswith(f"mjdefgrasp: error: --ray {address}:"), err
+  assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
+
+
+@pytest.mark.parametrize("command", ["analyze", "report"])
+@pytest.mark.parametrize("again", ["same path", "path through a link", "path with a dot"])
+def test_results_folder_given_twice_one_line_exit_2_and_nothing_written(tmp_path, capsys, command, again):
+  from mjdefgrasp.analysis.synthetic import SyntheticConfig, write_synthetic_results
+
+  results = str(write_synthetic_results(tmp_path / "results", SyntheticConfig(object_name="prism", moduli=(2e5,), num_grasps=10)))
+  if again == "path through a link":
+    (tmp_path / "link").symlink_to(results, target_is_directory=True)
+  second = {"same path": results, "path through a link": str(tmp_path / "link"), "path with a dot": f"{results}/."}[again]
+  output = ["-o", str(tmp_path / "report.html")] if command == "report" else []
+  before = sorted(tmp_path.rglob("*"))
+  # few small forests: without the check the analysis runs, and should not take long to
+  code, err = _run(capsys, [command, results, second, "--trees", "2", "--seeds", "1", "--no-renders", *output])
+  assert code == 2
+  named = results if second == results else f"{results} and {second}"
+  assert err == [f"mjdefgrasp: error: {named}: the same results directory given twice; give each once"], err
+  assert sorted(tmp_path.rglob("*")) == before
+
+
+def _box(extents, at=(0.0, 0.0, 0.0)):
+  box = trimesh.creation.box(extents=extents)
+  box.apply_translation(at)
+  return box
+
+
+@pytest.mark.parametrize("name", ["two.stl", "two.obj"])
+def test_mesh_of_two_disjoint_bodies_one_line_exit_2(tmp_path, capsys, name):
+  cube = (0.04, 0.04, 0.04)
+  path = _write(tmp_path / name, trimesh.util.concatenate([_box(cube), _box(cube, at=(0.06, 0.0, 0.0))]))
+  code, err = _run(capsys, ["build", path, "-o", str(tmp_path / "scene.xml"), "--no-cache"])
+  assert code == 2
+  assert err == [f"mjdefgrasp: error: {path}: mesh has 2 disjoint bodies; give one object per mesh"], err
+  assert not (tmp_path / "scene.xml").exists()
+
+
+def _box_with_cavity():
+  cavity = _box((0.03, 0.03, 0.03))
+  cavity.invert()
+  return trimesh.util.concatenate([_box((0.04, 0.04, 0.04)), cavity])
+
+
+@pytest.mark.parametrize("case", ["flask", "box with a cavity", "crossing boxes"])
+def test_one_body_of_several_shells_is_not_refused(case):
+  # the counterpart: a cavity's wall (the built-in flask has one) or overlapping parts are one body
+  from mjdefgrasp.mesh import check, primitives
+
+  mesh = {
+    "flask": primitives.make_primitive("flask"),
+    "box with a cavity": _box_with_cavity(),
+    "crossing boxes": trimesh.util.concatenate([_box((0.08, 0.02, 0.02)), _box((0.02, 0.08, 0.02))]),
+  }[case]
+  surface, _ = check.prepare_surface(mesh, source=case)
+  assert len(surface.split(only_watertight=False)) == 2 and check.body_count(surface) == 1

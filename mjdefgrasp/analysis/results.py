@@ -130,10 +130,24 @@ class Results:
     return self.dirs[int(self.table.loc[row_label, SOURCE_COLUMN])]
 
 
+def check_distinct(paths: Sequence[str | pathlib.Path]) -> None:
+  """Raises InputError if two of `paths` are one folder (also through "..", "." or a link):
+  its rows would be pooled twice, doubling their weight in the analysis."""
+  given: dict[pathlib.Path, str | pathlib.Path] = {}
+  for path in paths:
+    folder = pathlib.Path(path).resolve()
+    if folder in given:
+      named = path if str(given[folder]) == str(path) else f"{given[folder]} and {path}"
+      raise InputError(f"{named}: the same results directory given twice; give each once")
+    given[folder] = path
+
+
 def load_results(paths: Sequence[str | pathlib.Path]) -> Results:
-  """Loads and stacks results directories. Raises InputError for a bad or empty one."""
+  """Loads and stacks results directories. Raises InputError for a bad or empty one, or for one
+  given twice."""
   if not paths:
     raise InputError("no results directory given")
+  check_distinct(paths)
   dirs = tuple(load_results_dir(p) for p in paths)
   frames = []
   for i, d in enumerate(dirs):

@@ -65,10 +65,12 @@ def run_analyze(args) -> int:
 def run_report(args) -> int:
   from mjdefgrasp.analysis.pipeline import is_current
   from mjdefgrasp.analysis.report import write_report
+  from mjdefgrasp.analysis.results import check_distinct
 
   output = pathlib.Path(args.output)
   if output.suffix.lower() not in (".html", ".htm"):
     raise InputError(f"{output}: the report file must end in .html")
+  check_distinct(args.results)  # here too: a current analysis is reported without loading the results again
   out_dir = pathlib.Path(args.analysis_dir) if args.analysis_dir else pathlib.Path(args.results[0]) / _DEFAULT_SUBDIR
   # an analysis of other results (or of these before a resumed eval added rows), or with other
   # settings, is redone rather than reported

@@ -32,6 +32,7 @@ import math
 import os
 import pathlib
 import shutil
+import socket
 import sys
 import tempfile
 import time
@@ -70,6 +71,12 @@ SQUEEZE_SIM_SECONDS = 0.5  # [s]
 BYTES_PER_VALUE = 8  # float64
 DISK_SAFETY_FACTOR = 1.5  # on the estimated study size (compression is ignored, so this is generous)
 DISK_MARGIN_BYTES = 64 * 2**20  # headroom for tables, manifests and temporary files [B]
+
+# ray.init retries an address nobody answers at forever; a cluster's head answers a TCP connect
+# at once, so a few seconds tell an unreachable one apart before anything is written.
+RAY_CONNECT_TIMEOUT = 5.0  # [s]
+RAY_CLIENT_PREFIX = "ray://"
+RAY_CLIENT_PORT = 10001  # Ray Client's port where a ray:// address names none
 
 
 class Backend(enum.Enum):
@@ -608,6 +615,39 @@ def _check_runnable(config: StudyConfig) -> None:
     raise InputError(f"the {config.backend.value} backend is not available in this build of mjdefgrasp.evaluate")
 
 
+def check_ray_address(address: str) -> None:
+  """Raises InputError unless a Ray cluster can be joined at `address` (HOST:PORT or
+  ray://HOST[:PORT]): something must answer a TCP connect there within RAY_CONNECT_TIMEOUT."""
+  if address in ("auto", "local") or _ray_initialized():
+    return  # Ray finds or starts the cluster itself, or the session in use is kept
+  host, port = _ray_host_port(address)
+  try:
+    socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT).close()
+  except OSError as exc:
+    reason = exc.strerror or str(exc) or "no answer"
+    raise InputError(f"--ray {address}: no Ray cluster can be reached there ({reason}); "
+                     "give the head node's HOST:PORT, auto or local") from None
+
+
+def _ray_initialized() -> bool:
+  # only a driver that imported Ray can hold a session; importing it here would cost seconds
+  ray = sys.modules.get("ray")
+  return ray is not None and ray.is_initialized()
+
+
+def _ray_host_port(address: str) -> tuple[str, int]:
+  client = address.startswith(RAY_CLIENT_PREFIX)
+  rest = address.removeprefix(RAY_CLIENT_PREFIX)
+  host, colon, port = rest.rpartition(":")
+  if client and (not colon or "]" in port):  # ray://HOST or ray://[IPv6] without a port
+    host, port = rest, str(RAY_CLIENT_PORT)
+  host = host.removeprefix("[").removesuffix("]")  # [IPv6]:PORT
+  if not host or not port.isdigit() or not 0 < int(port) < 2**16:
+    raise InputError(f"--ray {address}: not a Ray address; give HOST:PORT (a port of 1 to 65535), "
+                     "ray://HOST[:PORT], auto or local")
+  return host, int(port)
+
+
 def _write_study_file(layout: StudyLayout, config: StudyConfig, study_hash: str) -> None:
   from mjdefgrasp.api import _versions
 
@@ -761,6 +801,8 @@ def run(
     return StudyReport(root=layout.root, units=tuple(u.name for u in study_units), skipped=tuple(sorted(done)), ran=(), table=None)
 
   _check_runnable(config)
+  if pending and ray_address is not None:
+    check_ray_address(ray_address)
   check_output(layout.root, estimate_bytes(config, pending, sizes))
   _write_study_file(layout, config, study_hash)
   (layout.root / UNITS_DIR).mkdir(exist_ok=True)  # its presence tells workers the filesystem is shared

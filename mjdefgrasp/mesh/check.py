@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 import trimesh
 
 from mjdefgrasp.errors import InputError
@@ -68,8 +70,8 @@ def prepare_surface(
       None = relative_element_size [-] times the bounding-box diagonal (as the mesher's edge).
 
   Raises:
-    InputError: NaN/inf vertices, zero extent or volume, implausible size, or a surface that
-      stays open after repair.
+    InputError: NaN/inf vertices, zero extent or volume, implausible size, a surface that
+      stays open after repair, or several disjoint bodies.
   """
   if not np.isfinite(scale) or scale <= 0:
     raise InputError(f"--scale must be a positive number, got {scale}")
@@ -124,6 +126,9 @@ def prepare_surface(
   volume = float(mesh.volume)
   if volume <= 1e-12 * max(mesh.extents) ** 3 or volume <= 0:
     raise InputError(f"{source}: mesh encloses zero volume (flat or degenerate geometry)")
+  bodies = body_count(mesh)
+  if bodies > 1:
+    raise InputError(f"{source}: mesh has {bodies} disjoint bodies; give one object per mesh")
 
   report = SurfaceReport(
     vertices=len(mesh.vertices),
@@ -155,6 +160,29 @@ def check_extent(extents, *, source: str) -> None:
       f"{source}: object is only {largest * 1000:.3g} mm across, implausibly small for an 8 cm gripper "
       "(wrong units? pass --scale to convert to metres)"
     )
+
+
+def body_count(mesh: trimesh.Trimesh) -> int:
+  """Solids a closed surface bounds: its connected shells, where shells whose bounding boxes
+  overlap (directly or through others) count as one.
+
+  A shell is not a body of its own when it lines a cavity (the flask's inner wall) or overlaps
+  another shell (the parts of a CAD union); either way their boxes overlap. Shells whose boxes
+  are apart are disjoint for certain. Disjoint shells within overlapping boxes (a peg through a
+  ring, not touching it) count as one body: a one-piece object is never taken for several.
+  """
+  labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+  shells = int(labels.max()) + 1
+  if shells == 1:
+    return 1
+  triangles = mesh.triangles
+  low = np.full((shells, 3), np.inf)
+  high = np.full((shells, 3), -np.inf)
+  np.minimum.at(low, labels, triangles.min(axis=1))
+  np.maximum.at(high, labels, triangles.max(axis=1))
+  overlap = np.all((low[:, None] <= high[None]) & (low[None] <= high[:, None]), axis=2)
+  bodies, _ = scipy.sparse.csgraph.connected_components(scipy.sparse.csr_array(overlap), directed=False)
+  return int(bodies)
 
 
 def _decimate(mesh: trimesh.Trimesh, target_faces: int) -> trimesh.Trimesh:

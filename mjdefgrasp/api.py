@@ -163,7 +163,9 @@ def _dynamic_outcome(tests, pickup_ok: dict, directions: dict, n_nodes: int, n_e
       meshes[k], stresses[k], deformation[k] = run.positions, run.stresses, run.deformation
     arrays["reorientation_meshes"] = meshes
     arrays["reorientation_stresses"] = stresses
-    if pickup_ok.get(Test.REORIENT) and np.any(np.isfinite(deformation)):
+    # a diverged direction's later angles are unknown, so a maximum over the rest would be biased low
+    sound = not any(run.diverged for run in runs.values())
+    if pickup_ok.get(Test.REORIENT) and sound and np.any(np.isfinite(deformation)):
       columns["deformation_controllability"] = float(np.nanmax(deformation))
   return columns, arrays
 
@@ -174,6 +176,17 @@ def _direction_times(directions: dict) -> tuple[float, float]:
   return float(sum(r.sim_time for r in runs)), float(sum(r.wall_time for r in runs))
 
 
+def _divergences(directions: dict) -> list[str]:
+  """Why each diverged dynamic-test direction failed, named by test and direction (their
+  metrics are NaN; the grasp's pickup results stand)."""
+  return [
+    f"{run.test.value} direction {k}: {run.failure_reason}"
+    for per_test in directions.values()
+    for k, run in sorted(per_test.items())
+    if run.diverged
+  ]
+
+
 def _row(
   obj_name: str, material: Material, grasp_id: int, pose: np.ndarray, result, target_force: float, mass: float,
   dynamic_columns: dict, directions: dict | None = None,
@@ -181,6 +194,8 @@ def _row(
   """One results row; directions ({test: {direction: DirectionResult}}) add their simulated and
   wall time to the grasp's sim_time and wall_time (every test of the grasp)."""
   extra_sim, extra_wall = _direction_times(directions or {})
+  reasons = [result.failure_reason] if result.failure_reason else []
+  reasons += _divergences(directions or {})
   row = {
     "object": obj_name,
     "material": material.model.value,
@@ -191,7 +206,7 @@ def _row(
     "grasp_id": int(grasp_id),
     **dict(zip(schema.POSE_COLUMNS, map(float, pose))),
     "status": result.status.value,
-    "failure_reason": result.failure_reason,
+    "failure_reason": "; ".join(reasons),
     "pickup_success": result.pickup_success,
     "stress_max": result.stress_max,
     "deformation_max": result.deformation_max,

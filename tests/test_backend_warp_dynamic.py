@@ -13,6 +13,8 @@ is held to that sensitivity (40 %) and the mean — the `angular_instability` co
 
 from __future__ import annotations
 
+import re
+
 import mujoco
 import numpy as np
 import pytest
@@ -28,6 +30,7 @@ from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 from test_backend_warp import CPU_ITERATIONS, POSES, PROTOCOL, box_object  # noqa: E402
+from test_divergence import TORN, exploded  # noqa: E402
 
 DYNAMIC = DynamicConfig(fork_delay=0.03)  # the short protocol holds 0.05 s
 DIRECTIONS = [0, 4, 8, 13]  # one per ring, both hemispheres
@@ -118,6 +121,27 @@ def test_turning_batch_starts_with_room_for_its_contacts(prepared, fork):
   )
   assert report.nworld == 16 and report.reruns == () and report.sizes == start
   assert all(np.isfinite(r.failure_acceleration) and not r.failure_reason for r in results[0].values())
+
+
+def test_object_torn_apart_fails_its_world_as_on_mujoco_c(prepared, fork):
+  # one world torn apart while held (every node thrown outward at 100 m/s), one torn apart out
+  # of the fingers (lifted 5 cm clear first: a slip under way, its outcome), one sound
+  torn = exploded(prepared.grasp, fork, 100.0)
+  slipping = exploded(prepared.grasp, fork, 100.0, shift=(0.0, 0.0, 0.05))
+  c, c_slip = (mujoco_c.run_direction(prepared.grasp, f, DynamicTest.LINEAR, 0, dynamic=DYNAMIC) for f in (torn, slipping))
+  results, _ = warp_dynamic.run_direction_batch(
+    prepared, [torn, slipping, fork], DynamicTest.LINEAR, PROTOCOL, dynamic=DYNAMIC, device="cpu", directions=[0],
+    iterations=CPU_ITERATIONS, sizes=SIZES,
+  )
+  w, w_slip, sound = (results[i][0] for i in range(3))
+  c_ratio, w_ratio = (float(re.fullmatch(TORN, r.failure_reason).group(1)) for r in (c, w))
+  assert c.diverged and w.diverged and np.isnan(w.failure_acceleration)
+  assert w.sim_time == pytest.approx(c.sim_time, abs=1e-9)  # caught at the same step
+  assert w_ratio == pytest.approx(c_ratio, rel=0.05)
+  for run in (c_slip, w_slip):  # the loss clock started on the first step, the spread ended it on the next
+    assert not run.diverged and not run.failure_reason and run.sim_time == pytest.approx(2e-3, abs=1e-9)
+    assert run.failure_acceleration == pytest.approx(DYNAMIC.linear.jerk * 1e-3, rel=1e-3)
+  assert not sound.diverged and not sound.failure_reason and np.isfinite(sound.failure_acceleration)
 
 
 def test_buffer_sizes_at_least_takes_the_larger_of_each():

@@ -104,6 +104,7 @@ def test_command_line_overrides(tmp_path):
     ("protocol.squeeze.close_timeout=inf", "protocol.squeeze.close_timeout cannot be inf"),
     ("protocol.squeeze.close_timeout=0.0", "protocol.squeeze.close_timeout must be a finite number > 0, got 0.0"),
     ("protocol.settle.max_turn=0.0", "protocol.settle.max_turn must be a number > 0 (inf: no limit), got 0.0"),
+    ("protocol.divergence.max_spread=1.0", "protocol.divergence.max_spread must be a number > 1 (a multiple of the rest size"),
     ("dynamic.linear.jerk=0.0", "dynamic.linear.jerk must be a finite number > 0, got 0.0"),
     ("dynamic.reorient.angles=[1.0, 0.5]", "dynamic.reorient.angles must be increasing finite angles > 0"),
   ],

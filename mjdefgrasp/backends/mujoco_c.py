@@ -23,7 +23,7 @@ from mjdefgrasp.hand.geometry import FRANKA
 from mjdefgrasp.hand.target import hold
 from mjdefgrasp.hand.trajectory import angular_jerk_ramp, discrete_target, linear_jerk_ramp, rotate_about_axis, spin_profile
 from mjdefgrasp.material import ElasticModel, Material
-from mjdefgrasp.metrics.deformation import max_deformation
+from mjdefgrasp.metrics.deformation import max_deformation, spread
 from mjdefgrasp.metrics.features import GraspFeatures, grasp_features
 from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol import settle as settle_law
@@ -332,9 +332,9 @@ class GraspRun:
       speed = np.abs(data.qvel).max() if data.qvel.size else 0.0
       if speed > limits.max_node_speed:
         raise _Diverged(f"runaway: a degree of freedom moves at {speed:.3g} m/s")
-      spread = np.linalg.norm(data.flexvert_xpos - self.pose[:3], axis=1).max()
-      if spread > limits.max_node_distance:
-        raise _Diverged(f"runaway: object nodes {spread:.3g} m from the hand")
+      distance = np.linalg.norm(data.flexvert_xpos - self.pose[:3], axis=1).max()
+      if distance > limits.max_node_distance:
+        raise _Diverged(f"runaway: object nodes {distance:.3g} m from the hand")
 
 
 def at_iteration_cap(model: mujoco.MjModel, data: mujoco.MjData) -> bool:
@@ -351,6 +351,17 @@ def check_state(data: mujoco.MjData) -> None:
       raise _Diverged(f"MuJoCo flagged a bad {kind}[{data.warning[warning].lastinfo}])")
   if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
     raise _Diverged("non-finite state (NaN or inf)")
+
+
+def torn_apart(gm: GraspModel, data: mujoco.MjData, limit: float) -> str:
+  """Why the flex object counts as torn apart (its nodes spread beyond limit [m] from their
+  centroid: DivergenceConfig.max_spread times the rest spread), or "" (a rigid object cannot tear)."""
+  if gm.object_geoms is not None:
+    return ""
+  size = float(spread(data.flexvert_xpos))
+  if size <= limit:
+    return ""
+  return f"runaway: the object spread to {size / (limit / gm.protocol.divergence.max_spread):.3g} times its rest size"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -623,6 +634,8 @@ class DirectionResult:
   timed_out: the ramp reached its end without contact loss; positions: node positions at the
   recorded angles, mesh frame [m], shape (4, n, 3) (reorientation; NaN after a drop);
   stresses: von Mises at those states [Pa], shape (4, T); deformation: [m], shape (4,).
+  failure_reason: why the direction ended early (a slip during reorientation, or a divergence);
+  diverged: the simulation diverged (NaN, a state MuJoCo flags, a runaway: its values are NaN).
   """
 
   test: DynamicTest
@@ -633,6 +646,7 @@ class DirectionResult:
   stresses: np.ndarray | None = None
   deformation: np.ndarray | None = None
   failure_reason: str = ""
+  diverged: bool = False
   sim_time: float = 0.0
   wall_time: float = 0.0
 
@@ -701,6 +715,7 @@ def run_direction(
     recorded = 0
 
   grace = gm.protocol.pickup.contact_loss_grace
+  limit = gm.protocol.divergence.max_spread * float(spread(gm.reference.nodes))
   gains = control.HandGains()
   lost_since = np.full(2, np.nan)
   loss_time = np.nan
@@ -716,6 +731,15 @@ def run_direction(
         mujoco.mj_step(model, data)
         if step % _CHECK_EVERY == 0:
           check_state(data)
+        # every step: an object thrown apart loses its contacts within a few steps. A slip
+        # already under way (a finger's loss clock running) is the test's outcome, and what
+        # the object does after it (it can come apart as it leaves the pads) does not undo it.
+        torn = torn_apart(gm, data, limit)
+        if torn and np.any(np.isfinite(lost_since)):
+          loss_time = float(np.nanmin(lost_since)) - t0
+          break
+        if torn:
+          raise _Diverged(torn)
         contacts = _contacts(gm, model, data)
         lost_since = np.where(contacts.in_contact, np.nan, np.where(np.isnan(lost_since), data.time, lost_since))
         if np.any(data.time - lost_since > grace):
@@ -732,7 +756,7 @@ def run_direction(
           if recorded == len(cfg.angles):
             break
     except _Diverged as diverged:
-      result.failure_reason = diverged.reason
+      result.failure_reason, result.diverged = diverged.reason, True
     finally:
       data.eq_active[ids.finger_locks] = 0
   if test is not DynamicTest.REORIENT and not result.failure_reason:

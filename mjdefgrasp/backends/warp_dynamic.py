@@ -44,7 +44,7 @@ from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
 from mjdefgrasp.errors import InputError, SimulationError
 from mjdefgrasp.hand.trajectory import jerk_profile, spin_profile
-from mjdefgrasp.metrics.deformation import max_deformation
+from mjdefgrasp.metrics.deformation import max_deformation, spread
 from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS
@@ -257,6 +257,9 @@ class _DirectionBatch:
     self.done = wp.zeros(n, dtype=int)
     self.solver = warp_backend.SolverTally(n, int(self.m.opt.iterations), warp_backend.solver_method(cmodel))
     self.diverged = wp.zeros(n, dtype=int)
+    self.rest_spread = float(spread(gm.reference.nodes))
+    self.spread_limit = float(gm.protocol.divergence.max_spread) * self.rest_spread
+    self.spread = wp.zeros(n, dtype=float)
     self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
     self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
     self.end_step = wp.zeros(n, dtype=int)
@@ -284,6 +287,11 @@ class _DirectionBatch:
     mjw.step(m, d)
     self.hand.sense(m, d)
     self.solver.record(d, self.done, 1)
+    wp.launch(
+      kernels.object_spread_kernel, dim=self.nworld,
+      inputs=[self.step_counter, d.flexvert_xpos, self.vert_start, self.nvert, self.spread_limit, self.lost_since],
+      outputs=[self.done, self.diverged, self.loss_time, self.end_step, self.spread],
+    )
     wp.launch(
       kernels.direction_events_kernel, dim=self.nworld,
       inputs=[self.step_counter, self.timestep, self.grace, d.qpos, d.qvel, c["count"]],
@@ -413,6 +421,7 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   gm = wgm.grasp
   loss = batch.loss_time.numpy().astype(np.float64)
   diverged = batch.diverged.numpy()
+  ratio = batch.spread.numpy().astype(np.float64) / batch.rest_spread
   end_step = batch.end_step.numpy()
   nodes = batch.nodes.numpy().astype(np.float64) if test is DynamicTest.REORIENT else None
   share = wall / batch.nworld
@@ -426,7 +435,11 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
       result.sim_time = steps * batch.timestep
       result.wall_time = share
       if diverged[w]:
-        result.failure_reason = "non-finite state (NaN or inf)"
+        result.diverged = True
+        result.failure_reason = (
+          f"runaway: the object spread to {ratio[w]:.3g} times its rest size" if diverged[w] == kernels.DIVERGED_TORN
+          else "non-finite state (NaN or inf)"
+        )
       if test is DynamicTest.REORIENT:
         slots = nodes[w]
         result.positions = slots - gm.offset

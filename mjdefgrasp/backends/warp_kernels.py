@@ -7,6 +7,7 @@ semantics per world (tests/test_backend_warp_kernels.py checks them against the 
 * `hand_control_kernel` ↔ `mjdefgrasp.hand.control.hand_control` with `composite_inertia`
 * `finger_contacts_kernel` ↔ `mjdefgrasp.hand.sensing.contacts_per_finger` (forces, counts, point sums)
 * `pickup_events_kernel` ↔ the per-step checks of `mujoco_c._simulate_pickup`
+* `object_spread_kernel` ↔ `mujoco_c.torn_apart` in `mujoco_c.run_direction`
 
 Times are NaN where the C backend uses NaN ("not yet"). Everything is float32 (MuJoCo Warp's
 `float`); quaternions are stored as vec4 (w, x, y, z), MuJoCo's order, not Warp's wp.quat.
@@ -42,6 +43,7 @@ DIVERGED_NONE = 0
 DIVERGED_NONFINITE = 1
 DIVERGED_SPEED = 2
 DIVERGED_SPREAD = 3
+DIVERGED_TORN = 4  # a dynamic-test direction: object nodes spread from their centroid
 
 # The C backend's "finger fully closed" threshold on the finger joint [m].
 FINGER_CLOSED = 1e-4
@@ -860,6 +862,53 @@ def direction_events_kernel(
     loss_time[w] = first
     done[w] = 1
     end_step[w] = k + 1
+
+
+@wp.kernel
+def object_spread_kernel(
+  step: wp.array(dtype=int),
+  flexvert_xpos: wp.array2d(dtype=wp.vec3),
+  vert_start: int,
+  nvert: int,
+  limit: float,
+  lost_since: wp.array2d(dtype=float),
+  # state, updated in place
+  done: wp.array(dtype=int),
+  diverged: wp.array(dtype=int),
+  loss_time: wp.array(dtype=float),
+  end_step: wp.array(dtype=int),
+  spread: wp.array(dtype=float),
+):
+  """mujoco_c.run_direction's torn_apart check, every step, per world: the largest node distance
+  from the nodes' centroid [m] beyond limit [m] ends the world, as diverged (DIVERGED_TORN), or
+  as the slip already under way when a finger's loss clock runs (lost_since, relative [s]).
+
+  Runs before direction_events_kernel, so lost_since is the previous step's, as in C; a
+  non-finite distance fails no comparison here and is left to that kernel's finite check.
+  """
+  w = wp.tid()
+  if done[w] != 0:
+    return
+  centre = wp.vec3(0.0)
+  for i in range(nvert):
+    centre += flexvert_xpos[w, vert_start + i]
+  centre = centre / float(nvert)
+  largest = float(0.0)
+  for i in range(nvert):
+    largest = wp.max(largest, wp.length(flexvert_xpos[w, vert_start + i] - centre))
+  if largest > limit:
+    k = step[0]
+    done[w] = 1
+    end_step[w] = k + 1
+    first = float(wp.inf)  # the earliest running loss clock (NaN: that finger holds)
+    for f in range(2):
+      if not wp.isnan(lost_since[w, f]):
+        first = wp.min(first, lost_since[w, f])
+    if first == wp.inf:
+      spread[w] = largest
+      diverged[w] = DIVERGED_TORN
+    else:
+      loss_time[w] = first
 
 
 @wp.kernel

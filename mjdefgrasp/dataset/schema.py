@@ -14,7 +14,9 @@ import enum
 class GraspStatus(enum.Enum):
   """Outcome of one grasp evaluation (column ``status``)."""
 
-  OK = "ok"  # squeeze converged and the pickup test ran to its end (success or not: see pickup_success)
+  # squeeze converged and the pickup test ran to its end (success or not: see pickup_success); a
+  # dynamic-test direction that diverged blanks its test's metric and is named in failure_reason
+  OK = "ok"
   NO_CONTACT = "no_contact"  # a finger closed fully without touching the object
   INITIAL_COLLISION = "initial_collision"  # the hand intersects the object at the grasp pose
   SQUEEZE_TIMEOUT = "squeeze_timeout"  # force did not converge within the simulated time bound
@@ -54,6 +56,8 @@ TABLE_COLUMNS = (
   "grasp_id",
   *POSE_COLUMNS,  # grasp pose in the object-mesh frame
   "status",
+  # why the grasp failed; on an ok row, the dynamic-test directions that diverged ("linear
+  # direction 3: runaway: ..."), whose test's metric is then NaN
   "failure_reason",
   *METRIC_COLUMNS,
   *FEATURE_COLUMNS,

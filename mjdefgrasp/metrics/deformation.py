@@ -34,3 +34,10 @@ def deformation_field(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
 def max_deformation(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
   """The deformation metric: largest node displacement norm after rigid alignment [m], shape (...)."""
   return np.linalg.norm(deformation_field(reference, current), axis=-1).max(axis=-1)
+
+
+def spread(positions: np.ndarray) -> np.ndarray:
+  """Largest distance of a node from the nodes' centroid [m], shape (...); positions: [m],
+  shape (..., n, 3). Rigid motion leaves it unchanged (the dynamic tests' runaway measure)."""
+  centred = positions - positions.mean(axis=-2, keepdims=True)
+  return np.linalg.norm(centred, axis=-1).max(axis=-1)

@@ -135,13 +135,26 @@ class DivergenceConfig:
   max_node_speed: largest speed of any degree of freedom [m/s] (the object's nodes, and the
   hand's joints, whose hinges' rates in rad/s are held to the same number); max_node_distance:
   of any object node from the hand origin [m].
+  max_spread: in a dynamic-test direction, the largest distance of an object node from the
+  nodes' centroid, as a multiple of that distance at rest [-], checked every step. The hand
+  there moves at metres per second and hundreds of rad/s on purpose, so the speed and
+  hand-distance bounds cannot tell a runaway from the test; an object torn apart spreads, one
+  that is sound cannot double its size without 100 % strain. Beyond it the direction is
+  diverged (its test's metric NaN, named in the grasp's failure_reason), unless a finger's
+  contact-loss clock is already running: then the slip under way is the outcome, as the object
+  can come apart as it leaves the pads (the box of the angular parity test in
+  tests/test_backend_warp_dynamic.py does on MuJoCo Warp; that test fails when this counts as a
+  divergence).
   """
 
   max_node_speed: float = 5.0
   max_node_distance: float = 0.5
+  max_spread: float = 2.0
 
   def __post_init__(self):
-    require(self, limits=("max_node_speed", "max_node_distance"))
+    require(self, limits=("max_node_speed", "max_node_distance", "max_spread"))
+    if self.max_spread <= 1.0:
+      raise InputError(f"max_spread must be a number > 1 (a multiple of the rest size; inf: no limit), got {self.max_spread!r}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

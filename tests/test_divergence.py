@@ -116,7 +116,11 @@ def test_object_torn_apart_in_a_dynamic_test_fails_the_direction(prism, fork, te
     assert np.all(np.isnan(run.deformation))
   off = dataclasses.replace(prism, protocol=dataclasses.replace(
     prism.protocol, divergence=dataclasses.replace(prism.protocol.divergence, max_spread=np.inf)))
-  assert not mujoco_c.run_direction(off, exploded(prism, fork, 100.0), test, 0).diverged
+  unchecked = mujoco_c.run_direction(off, exploded(prism, fork, 100.0), test, 0)
+  # without the bound the torn object's lost contacts read as a result, as before it existed
+  assert not unchecked.diverged
+  if test is DynamicTest.LINEAR:
+    assert np.isfinite(unchecked.failure_acceleration) and not unchecked.timed_out
 
 
 def _direction(test: DynamicTest, k: int, *, diverged: bool = False) -> mujoco_c.DirectionResult:

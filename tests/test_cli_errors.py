@@ -277,3 +277,12 @@ def test_one_body_of_several_shells_is_not_refused(case):
   }[case]
   surface, _ = check.prepare_surface(mesh, source=case)
   assert len(surface.split(only_watertight=False)) == 2 and check.body_count(surface) == 1
+
+
+def test_study_on_ray_without_ray_installed_one_line_exit_2_and_nothing_written(tmp_path, capsys, monkeypatch):
+  monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` then fails, as where it is not installed
+  config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')
+  code, err = _run(capsys, ["study", config, "--ray", "auto", "--quiet"])
+  assert code == 2
+  assert err == ["mjdefgrasp: error: --ray needs Ray: pip install 'mjdefgrasp[ray]'"], err
+  assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]

@@ -616,9 +616,14 @@ def _check_runnable(config: StudyConfig) -> None:
 
 
 def check_ray_address(address: str) -> None:
-  """Raises InputError unless a Ray cluster can be joined at `address` (HOST:PORT or
-  ray://HOST[:PORT]): something must answer a TCP connect there within RAY_CONNECT_TIMEOUT."""
-  if address in ("auto", "local") or _ray_initialized():
+  """Raises InputError unless Ray is installed and a Ray cluster can be joined at `address`
+  (HOST:PORT or ray://HOST[:PORT]): something must answer a TCP connect there within
+  RAY_CONNECT_TIMEOUT."""
+  try:
+    import ray
+  except ImportError:
+    raise InputError("--ray needs Ray: pip install 'mjdefgrasp[ray]'") from None
+  if address in ("auto", "local") or ray.is_initialized():
     return  # Ray finds or starts the cluster itself, or the session in use is kept
   host, port = _ray_host_port(address)
   try:
@@ -627,12 +632,6 @@ def check_ray_address(address: str) -> None:
     reason = exc.strerror or str(exc) or "no answer"
     raise InputError(f"--ray {address}: no Ray cluster can be reached there ({reason}); "
                      "give the head node's HOST:PORT, auto or local") from None
-
-
-def _ray_initialized() -> bool:
-  # only a driver that imported Ray can hold a session; importing it here would cost seconds
-  ray = sys.modules.get("ray")
-  return ray is not None and ray.is_initialized()
 
 
 def _ray_host_port(address: str) -> tuple[str, int]:
@@ -932,10 +931,8 @@ def _run_local(config, layout, pending_calls, grasps, progress, publish_output) 
 
 
 def _run_ray(config, layout, pending_calls, grasps, address, publish_output) -> None:
-  try:
-    import ray
-  except ImportError:
-    raise InputError("--ray needs Ray: pip install 'mjdefgrasp[ray]'") from None
+  import ray  # run() has checked it is there (check_ray_address)
+
   if not ray.is_initialized():
     ray.init(address=address)  # "local" starts a cluster of its own even where RAY_ADDRESS is set
   cluster_cpus = int(ray.cluster_resources().get("CPU", 1))

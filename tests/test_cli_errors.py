@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -221,6 +222,34 @@ def test_study_on_an_unreachable_ray_address_fails_fast_and_writes_nothing(tmp_p
   err = proc.stderr.strip().splitlines()
   assert proc.returncode == 2, proc.stderr
   assert len(err) == 1 and err[0].startswith(f"mjdefgrasp: error: --ray {address}:"), err
+  assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
+
+
+@pytest.mark.parametrize("case", ["RAY_ADDRESS unreachable", "no cluster running"])
+def test_study_on_ray_auto_without_a_cluster_fails_fast_and_writes_nothing(tmp_path, tmp_path_factory, case):
+  config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')
+  # RAY_TMPDIR: where ray.init(address="auto") looks for a cluster of this machine; an empty one,
+  # so that a cluster another test started is not found
+  env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"RAY_TMPDIR": str(tmp_path_factory.mktemp("ray"))}
+  expected = "mjdefgrasp: error: --ray auto: no Ray cluster runs on this machine"
+  if case == "RAY_ADDRESS unreachable":
+    env["RAY_ADDRESS"] = f"127.0.0.1:{_closed_port()}"
+    expected = f"mjdefgrasp: error: --ray auto (RAY_ADDRESS={env['RAY_ADDRESS']}): no Ray cluster can be reached there"
+  proc = subprocess.run(
+    [sys.executable, "-m", "mjdefgrasp", "study", config, "--ray", "auto", "--quiet"], capture_output=True, text=True, timeout=60, env=env
+  )
+  err = proc.stderr.strip().splitlines()
+  assert proc.returncode == 2, proc.stderr
+  assert len(err) == 1 and err[0].startswith(expected), err
+  assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
+
+
+def test_study_dry_run_checks_the_ray_address(tmp_path, capsys):
+  address = f"127.0.0.1:{_closed_port()}"
+  config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')
+  code, err = _run(capsys, ["study", config, "--ray", address, "--dry-run", "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and err[0].startswith(f"mjdefgrasp: error: --ray {address}: no Ray cluster can be reached there"), err
   assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
 
 

@@ -617,24 +617,48 @@ def _check_runnable(config: StudyConfig) -> None:
 
 def check_ray_address(address: str) -> None:
   """Raises InputError unless Ray is installed and a Ray cluster can be joined at `address`
-  (HOST:PORT or ray://HOST[:PORT]): something must answer a TCP connect there within
-  RAY_CONNECT_TIMEOUT."""
+  (HOST:PORT or ray://HOST[:PORT]; auto: the one RAY_ADDRESS names, where it is set):
+  something must answer a TCP connect there within RAY_CONNECT_TIMEOUT."""
   try:
     import ray
   except ImportError:
     raise InputError("--ray needs Ray: pip install 'mjdefgrasp[ray]'") from None
-  if address in ("auto", "local") or ray.is_initialized():
-    return  # Ray finds or starts the cluster itself, or the session in use is kept
-  host, port = _ray_host_port(address)
+  if ray.is_initialized():
+    return  # the session in use is kept
+  given = address
+  if address == "auto":
+    # ray.init(address="auto") takes RAY_ADDRESS first, and waits on it for ever where nothing answers
+    address = os.environ.get("RAY_ADDRESS", "").strip() or "auto"
+    given = "auto" if address == "auto" else f"auto (RAY_ADDRESS={address})"
+  if address in ("auto", "local"):
+    return  # Ray finds a running cluster on this machine (or says at once that there is none), or starts one
+  host, port = _ray_host_port(address, given=given)
   try:
     socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT).close()
   except OSError as exc:
     reason = exc.strerror or str(exc) or "no answer"
-    raise InputError(f"--ray {address}: no Ray cluster can be reached there ({reason}); "
+    raise InputError(f"--ray {given}: no Ray cluster can be reached there ({reason}); "
                      "give the head node's HOST:PORT, auto or local") from None
 
 
-def _ray_host_port(address: str) -> tuple[str, int]:
+def join_ray(address: str) -> None:
+  """Joins (or, for local, starts) the Ray cluster at `address` unless a session is in use;
+  raises InputError where Ray finds none, as for auto with no cluster running on this machine."""
+  import ray  # check_ray_address has checked it is there
+
+  if ray.is_initialized():
+    return
+  try:
+    ray.init(address=address)  # "local" starts a cluster of its own even where RAY_ADDRESS is set
+  except ConnectionError as exc:
+    if address == "auto":
+      raise InputError("--ray auto: no Ray cluster runs on this machine and RAY_ADDRESS is not set; "
+                       "start one (ray start --head), or give HOST:PORT or local") from None
+    first_line = (str(exc).strip().splitlines() or ["no Ray cluster found"])[0]
+    raise InputError(f"--ray {address}: {first_line}") from None
+
+
+def _ray_host_port(address: str, *, given: str | None = None) -> tuple[str, int]:
   client = address.startswith(RAY_CLIENT_PREFIX)
   rest = address.removeprefix(RAY_CLIENT_PREFIX)
   host, colon, port = rest.rpartition(":")
@@ -642,7 +666,7 @@ def _ray_host_port(address: str) -> tuple[str, int]:
     host, port = rest, str(RAY_CLIENT_PORT)
   host = host.removeprefix("[").removesuffix("]")  # [IPv6]:PORT
   if not host or not port.isdigit() or not 0 < int(port) < 2**16:
-    raise InputError(f"--ray {address}: not a Ray address; give HOST:PORT (a port of 1 to 65535), "
+    raise InputError(f"--ray {given or address}: not a Ray address; give HOST:PORT (a port of 1 to 65535), "
                      "ray://HOST[:PORT], auto or local")
   return host, int(port)
 
@@ -796,12 +820,15 @@ def run(
   pending = [u for u in study_units if u.name not in done]
   sizes = _object_sizes(config)
   if dry_run:
+    if pending and ray_address is not None:
+      check_ray_address(ray_address)  # the plan is of a run that could start
     print(describe_plan(config, layout, study_units, done, sizes), file=stream)
     return StudyReport(root=layout.root, units=tuple(u.name for u in study_units), skipped=tuple(sorted(done)), ran=(), table=None)
 
   _check_runnable(config)
   if pending and ray_address is not None:
     check_ray_address(ray_address)
+    join_ray(ray_address)  # before anything is written: Ray's own refusals are bad input too
   check_output(layout.root, estimate_bytes(config, pending, sizes))
   _write_study_file(layout, config, study_hash)
   (layout.root / UNITS_DIR).mkdir(exist_ok=True)  # its presence tells workers the filesystem is shared
@@ -823,7 +850,7 @@ def run(
   if pending:
     count = grasps_per_unit(config)
     if ray_address is not None:
-      _run_ray(config, layout, calls(config, pending), count, ray_address, publish_output)
+      _run_ray(config, layout, calls(config, pending), count, publish_output)
     else:
       _run_local(config, layout, calls(config, pending), count, progress, publish_output)
   table = read_table(layout.root)
@@ -930,11 +957,9 @@ def _run_local(config, layout, pending_calls, grasps, progress, publish_output) 
           publish_output(output)
 
 
-def _run_ray(config, layout, pending_calls, grasps, address, publish_output) -> None:
-  import ray  # run() has checked it is there (check_ray_address)
+def _run_ray(config, layout, pending_calls, grasps, publish_output) -> None:
+  import ray  # run() has joined the cluster (join_ray)
 
-  if not ray.is_initialized():
-    ray.init(address=address)  # "local" starts a cluster of its own even where RAY_ADDRESS is set
   cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
   node_cpus = max([int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")] or [1])
   if config.backend is Backend.WARP:

@@ -288,6 +288,22 @@ def test_mesh_of_two_disjoint_bodies_one_line_exit_2(tmp_path, capsys, name):
   assert not (tmp_path / "scene.xml").exists()
 
 
+@pytest.mark.parametrize("suffix", [".msh", ".mesh", ".tet"])
+def test_tetrahedral_mesh_of_two_disjoint_bodies_one_line_exit_2(tmp_path, capsys, suffix):
+  from mjdefgrasp.mesh import io
+  from mjdefgrasp.tetra.tetmesh import TetMesh, structured_box
+
+  cube = structured_box((0.04, 0.04, 0.04), (2, 2, 2))
+  # a second cube touching the first face to face, its nodes its own: two bodies in the FEM
+  two = TetMesh(np.vstack([cube.nodes, cube.nodes + (0.04, 0.0, 0.0)]), np.vstack([cube.tets, cube.tets + cube.num_nodes]))
+  path = str(io.save_tetmesh(two, tmp_path / f"two{suffix}"))
+  code, err = _run(capsys, ["build", path, "-o", str(tmp_path / "scene.xml")])
+  assert code == 2
+  assert err == [f"mjdefgrasp: error: {path}: mesh has 2 disjoint bodies (element groups sharing no node); give one object per mesh"], err
+  assert not (tmp_path / "scene.xml").exists()
+  assert structured_box((0.08, 0.04, 0.04), (4, 2, 2)).num_bodies == 1  # the same cubes joined
+
+
 def _box_with_cavity():
   cavity = _box((0.03, 0.03, 0.03))
   cavity.invert()

@@ -140,6 +140,8 @@ def _from_tetmesh(path: pathlib.Path, *, scale: float) -> ObjectGeometry:
   loaded = io.load_tetmesh(path)
   tet = mesher.clean(loaded.nodes * scale, loaded.tets, source=str(path))
   check.check_extent(np.ptp(tet.nodes, axis=0), source=str(path))
+  if tet.num_bodies > 1:
+    raise InputError(f"{path}: mesh has {tet.num_bodies} disjoint bodies (element groups sharing no node); give one object per mesh")
   surface = trimesh.Trimesh(tet.nodes, tet.boundary_faces, process=True)
   if not surface.is_watertight:
     raise InputError(f"{path}: the tetrahedral mesh's boundary is not a closed manifold surface")

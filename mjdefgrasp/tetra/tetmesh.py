@@ -7,6 +7,8 @@ import functools
 import itertools
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -56,6 +58,14 @@ class TetMesh:
   def boundary_faces(self) -> np.ndarray:
     """Triangles on the boundary, outward-facing, shape (F, 3)."""
     return boundary_faces(self.tets)
+
+  @property
+  def num_bodies(self) -> int:
+    """Pieces of the mesh that share no node: each moves apart from the others in the FEM."""
+    edges = self.tets[:, [0, 0, 0, 1, 1, 2]].ravel(), self.tets[:, [1, 2, 3, 2, 3, 3]].ravel()
+    graph = scipy.sparse.coo_array((np.ones(len(edges[0]), dtype=np.int8), edges), shape=(self.num_nodes,) * 2)
+    bodies, _ = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    return int(bodies)
 
   def lumped_node_volumes(self) -> np.ndarray:
     """Each node's share of the volume (a quarter of each incident element) [m³], shape (n,)."""

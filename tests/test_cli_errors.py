@@ -96,6 +96,16 @@ def test_bad_material_and_options(tmp_path, capsys, option, value, words):
   assert len(err) == 1 and words in err[0], err
 
 
+def test_bad_input_on_the_warp_backend_is_one_line_with_nothing_of_warp_s(tmp_path):
+  # a subprocess: Warp's native library writes to file descriptor 2 directly, past capsys
+  missing = tmp_path / "missing.stl"
+  proc = subprocess.run([sys.executable, "-m", "mjdefgrasp", "eval", str(missing), "--backend", "warp", "--device", "cpu", "--quiet"],
+                        capture_output=True, text=True, timeout=120)
+  assert proc.returncode == 2, proc.stderr
+  assert proc.stderr.splitlines() == [f"mjdefgrasp: error: {missing}: no such file"], proc.stderr
+  assert proc.stdout == ""  # no greeting from Warp
+
+
 def test_rigid_object_on_the_warp_backend_names_the_backend_that_runs_it(tmp_path, capsys):
   out = tmp_path / "out"
   code, err = _run(capsys, ["eval", "prism", "--material", "rigid", "--backend", "warp", "--out", str(out), "--quiet"])

@@ -97,7 +97,7 @@ def main() -> None:
   parser.add_argument("--out", type=pathlib.Path, default=ROOT / ".warpaot")
   parser.add_argument("--arch", type=int, default=90, help="CUDA compute capability (90: H100 and H200)")
   args = parser.parse_args()
-  wp.config.quiet = True
+  wp.config.log_level = wp.LOG_WARNING  # not a line per module loaded: the tool counts them itself
   wp.init()
   started = time.perf_counter()
   with wp.ScopedDevice("cpu"), tempfile.TemporaryDirectory() as tmp:

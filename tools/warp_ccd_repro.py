@@ -125,9 +125,6 @@ def main() -> None:
   parser.add_argument("--warp-ccd-tolerance", type=float, nargs="+", default=[CCD_TOLERANCE],
                       help="Warp collider tolerance(s) [m] to run the cases at besides the backend's (default: the scene's)")
   args = parser.parse_args()
-  import warp as wp
-
-  wp.config.quiet = True
   tilt = 0.05  # [rad] about x, through the element's lowest vertex
   rotation = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
   raised_vertex = ELEMENT.copy()

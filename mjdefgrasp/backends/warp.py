@@ -49,6 +49,7 @@ from mujoco_warp._src.types import ContactType, OverflowType
 
 from mjdefgrasp.backends import mujoco_c
 from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.backends import warp_init
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
 from mjdefgrasp.errors import InputError, SimulationError
@@ -186,6 +187,7 @@ def solver_method(model: mujoco.MjModel) -> SolverMethod:
 
 
 def cuda_available() -> bool:
+  warp_init.init()  # the first call into Warp's runtime in every command
   return wp.is_cuda_available()
 
 

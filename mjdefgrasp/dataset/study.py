@@ -884,10 +884,10 @@ def _task(config: StudyConfig, layout: StudyLayout, call: tuple[Unit, ...], *, j
 def cuda_device_count() -> int:
   """CUDA devices visible to this process (0 without Warp or a driver)."""
   try:
-    import warp as wp
-  except ImportError:
+    from mjdefgrasp.backends import warp_init
+  except ImportError:  # no Warp
     return 0
-  return int(wp.get_cuda_device_count())
+  return warp_init.cuda_device_count()
 
 
 def _pin_gpu(devices) -> None:

@@ -641,21 +641,29 @@ def check_ray_address(address: str) -> None:
                      "give the head node's HOST:PORT, auto or local") from None
 
 
-def join_ray(address: str) -> None:
-  """Joins (or, for local, starts) the Ray cluster at `address` unless a session is in use;
-  raises InputError where Ray finds none, as for auto with no cluster running on this machine."""
+def join_ray(address: str) -> str:
+  """Joins (or, for local, starts) the Ray cluster at `address` unless a session is in use, and
+  says what it joined; raises InputError where Ray refuses, as for auto with no cluster running
+  on this machine, or an address where something other than a Ray head answers."""
   import ray  # check_ray_address has checked it is there
 
-  if ray.is_initialized():
-    return
-  try:
-    ray.init(address=address)  # "local" starts a cluster of its own even where RAY_ADDRESS is set
-  except ConnectionError as exc:
-    if address == "auto":
-      raise InputError("--ray auto: no Ray cluster runs on this machine and RAY_ADDRESS is not set; "
-                       "start one (ray start --head), or give HOST:PORT or local") from None
-    first_line = (str(exc).strip().splitlines() or ["no Ray cluster found"])[0]
-    raise InputError(f"--ray {address}: {first_line}") from None
+  if not ray.is_initialized():
+    try:
+      # "local" starts a cluster of its own even where RAY_ADDRESS is set. Ray's INFO lines
+      # ("Connecting to existing Ray cluster ...") would stand before a refusal's one line.
+      ray.init(address=address, logging_level="warning")
+    except ConnectionError as exc:
+      _ray_refused(address, exc)
+  resources = ray.cluster_resources()
+  return f"Ray cluster {address}: {int(resources.get('CPU', 0))} CPUs, {int(resources.get('GPU', 0))} GPUs"
+
+
+def _ray_refused(address: str, exc: ConnectionError) -> typing.NoReturn:
+  if address == "auto" and not os.environ.get("RAY_ADDRESS", "").strip():
+    raise InputError("--ray auto: no Ray cluster runs on this machine and RAY_ADDRESS is not set; "
+                     "start one (ray start --head), or give HOST:PORT or local") from None
+  first_line = (str(exc).strip().splitlines() or ["no Ray cluster found"])[0]
+  raise InputError(f"--ray {address}: Ray joined no cluster there ({first_line})") from None
 
 
 def _ray_host_port(address: str, *, given: str | None = None) -> tuple[str, int]:
@@ -828,7 +836,7 @@ def run(
   _check_runnable(config)
   if pending and ray_address is not None:
     check_ray_address(ray_address)
-    join_ray(ray_address)  # before anything is written: Ray's own refusals are bad input too
+    print(join_ray(ray_address), file=stream)  # before anything is written: Ray's refusals are bad input too
   check_output(layout.root, estimate_bytes(config, pending, sizes))
   _write_study_file(layout, config, study_hash)
   (layout.root / UNITS_DIR).mkdir(exist_ok=True)  # its presence tells workers the filesystem is shared

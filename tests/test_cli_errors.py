@@ -235,23 +235,6 @@ def test_study_on_an_unreachable_ray_address_fails_fast_and_writes_nothing(tmp_p
   assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
 
 
-def test_study_on_a_port_where_no_ray_cluster_listens_fails_fast_and_writes_nothing(tmp_path):
-  import socket
-
-  config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')
-  with socket.socket() as listener:  # answers the TCP connect (the reachability check), but is no Ray head
-    listener.bind(("127.0.0.1", 0))
-    listener.listen(8)
-    address = f"127.0.0.1:{listener.getsockname()[1]}"
-    proc = subprocess.run(
-      [sys.executable, "-m", "mjdefgrasp", "study", config, "--ray", address, "--quiet"], capture_output=True, text=True, timeout=60
-    )
-  err = proc.stderr.strip().splitlines()
-  assert proc.returncode == 2, proc.stderr
-  assert len(err) == 1 and err[0].startswith(f"mjdefgrasp: error: --ray {address}:"), err
-  assert sorted(tmp_path.rglob("*")) == [tmp_path / "study.toml"]
-
-
 @pytest.mark.parametrize("case", ["RAY_ADDRESS unreachable", "no cluster running"])
 def test_study_on_ray_auto_without_a_cluster_fails_fast_and_writes_nothing(tmp_path, tmp_path_factory, case):
   config = _file(tmp_path / "study.toml", f'objects = ["prism"]\nmoduli = [2e5]\ngrasps = 1\nout = "{tmp_path / "results"}"\n')

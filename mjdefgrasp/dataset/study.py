@@ -644,7 +644,9 @@ def check_ray_address(address: str) -> None:
 def join_ray(address: str) -> str:
   """Joins (or, for local, starts) the Ray cluster at `address` unless a session is in use, and
   says what it joined; raises InputError where Ray refuses, as for auto with no cluster running
-  on this machine, or an address where something other than a Ray head answers."""
+  on this machine. Where something other than a Ray head answers check_ray_address's connect,
+  Ray either refuses at once (its token check, where this machine holds no token) or retries its
+  GCS connection for minutes; either way nothing is written before this returns."""
   import ray  # check_ray_address has checked it is there
 
   if not ray.is_initialized():

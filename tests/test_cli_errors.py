@@ -314,6 +314,18 @@ def test_tetrahedral_mesh_of_two_disjoint_bodies_one_line_exit_2(tmp_path, capsy
   assert structured_box((0.08, 0.04, 0.04), (4, 2, 2)).num_bodies == 1  # the same cubes joined
 
 
+def test_surface_meshed_into_two_bodies_one_line_exit_2(tmp_path, capsys):
+  # a peg through a ring, not touching it: the shells' boxes overlap, so the surface check takes
+  # them for one body (as it must a cavity's wall); the mesher's tetrahedra form two
+  ring = trimesh.creation.torus(major_radius=0.03, minor_radius=0.01)
+  peg = trimesh.creation.cylinder(radius=0.008, height=0.06)
+  path = _write(tmp_path / "peg_in_ring.stl", trimesh.util.concatenate([ring, peg]))
+  code, err = _run(capsys, ["build", path, "-o", str(tmp_path / "scene.xml"), "--no-cache"])
+  assert code == 2
+  assert err == [f"mjdefgrasp: error: {path}: mesh has 2 disjoint bodies (parts inside or through one another, not touching); give one object per mesh"], err
+  assert not (tmp_path / "scene.xml").exists()
+
+
 def _box_with_cavity():
   cavity = _box((0.03, 0.03, 0.03))
   cavity.invert()
@@ -321,9 +333,10 @@ def _box_with_cavity():
 
 
 @pytest.mark.parametrize("case", ["flask", "box with a cavity", "crossing boxes"])
-def test_one_body_of_several_shells_is_not_refused(case):
+def test_one_body_of_several_shells_is_not_refused(tmp_path, case):
   # the counterpart: a cavity's wall (the built-in flask has one) or overlapping parts are one body
   from mjdefgrasp.mesh import check, primitives
+  from mjdefgrasp.mesh.source import load_object
 
   mesh = {
     "flask": primitives.make_primitive("flask"),
@@ -332,6 +345,12 @@ def test_one_body_of_several_shells_is_not_refused(case):
   }[case]
   surface, _ = check.prepare_surface(mesh, source=case)
   assert len(surface.split(only_watertight=False)) == 2 and check.body_count(surface) == 1
+  # and meshed, one body of tetrahedra (the flask from its shipped mesh; overlapping shells count
+  # their shared volume twice, which the mesher's volume check refuses first)
+  if case == "flask":
+    assert load_object("flask").tet.num_bodies == 1
+  elif case == "box with a cavity":
+    assert load_object(_write(tmp_path / "shells.stl", mesh), use_cache=False).tet.num_bodies == 1
 
 
 def test_study_on_ray_without_ray_installed_one_line_exit_2_and_nothing_written(tmp_path, capsys, monkeypatch):

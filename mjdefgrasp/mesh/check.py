@@ -169,7 +169,8 @@ def body_count(mesh: trimesh.Trimesh) -> int:
   A shell is not a body of its own when it lines a cavity (the flask's inner wall) or overlaps
   another shell (the parts of a CAD union); either way their boxes overlap. Shells whose boxes
   are apart are disjoint for certain. Disjoint shells within overlapping boxes (a peg through a
-  ring, not touching it) count as one body: a one-piece object is never taken for several.
+  ring, not touching it) count as one body: a one-piece object is never taken for several (the
+  tetrahedra the mesher makes of it are counted again exactly, in mesh.source).
   """
   labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
   shells = int(labels.max()) + 1

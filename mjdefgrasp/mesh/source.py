@@ -108,6 +108,10 @@ def load_object(
   if result.cached:
     notices.append(f"{path}: tetrahedra read from cache ({result.cache_key[:12]})")
   _check_volume(result.quality, source=str(path))
+  # The surface check counts shells whose boxes overlap as one body (a cavity's wall, a CAD
+  # union); the tetrahedra tell for certain, so a part through or inside another without
+  # touching it (a peg through a ring) is refused here.
+  _check_one_body(result.mesh, source=str(path), parts="parts inside or through one another, not touching")
   return ObjectGeometry(
     name=path.stem,
     description=str(path),
@@ -134,14 +138,20 @@ def _check_volume(quality: QualityReport, *, source: str) -> None:
     )
 
 
+def _check_one_body(tet: TetMesh, *, source: str, parts: str) -> None:
+  """Refuses a mesh whose elements form several bodies (groups sharing no node), each of which
+  the FEM would move apart from the others; parts: what they are, for the message."""
+  if tet.num_bodies > 1:
+    raise InputError(f"{source}: mesh has {tet.num_bodies} disjoint bodies ({parts}); give one object per mesh")
+
+
 def _from_tetmesh(path: pathlib.Path, *, scale: float) -> ObjectGeometry:
   if not np.isfinite(scale) or scale <= 0:
     raise InputError(f"--scale must be a positive number, got {scale}")
   loaded = io.load_tetmesh(path)
   tet = mesher.clean(loaded.nodes * scale, loaded.tets, source=str(path))
   check.check_extent(np.ptp(tet.nodes, axis=0), source=str(path))
-  if tet.num_bodies > 1:
-    raise InputError(f"{path}: mesh has {tet.num_bodies} disjoint bodies (element groups sharing no node); give one object per mesh")
+  _check_one_body(tet, source=str(path), parts="element groups sharing no node")
   surface = trimesh.Trimesh(tet.nodes, tet.boundary_faces, process=True)
   if not surface.is_watertight:
     raise InputError(f"{path}: the tetrahedral mesh's boundary is not a closed manifold surface")

@@ -188,3 +188,59 @@ def test_contact_filter_keeps_degenerate_contacts_out_of_the_solve():
   mjw_constraint.make_constraint(m, d)
   # every contact has the same rows (condim 3, default cone): world 1 keeps those of 2 of its 4 contacts
   assert rows[0] == rows[1] > 0 and d.nefc.numpy().tolist() == [rows[0], rows[1] // 2]
+
+
+def test_direction_checks_match_torn_apart_and_the_finite_check():
+  # The direction batch's per-step checks on made-up states, against the NumPy spread the C
+  # backend's torn_apart uses. Two vertices of another flex sit in front of the object's, far
+  # away: read as the object's, they would tear world 0 apart.
+  import types
+
+  from mjdefgrasp.backends import warp_dynamic
+  from mjdefgrasp.metrics.deformation import spread
+
+  rng = np.random.default_rng(7)
+  nworld, nvert, vert_start, nq = 7, 5, 2, 9  # nq > nvert: the finite check reaches past the nodes
+  rest = rng.uniform(-0.02, 0.02, size=(nvert, 3))
+  limit = 2.0 * float(spread(rest))
+  nodes = np.tile(rest, (nworld, 1, 1)) + [0.3, -0.1, 0.05]
+  nodes[1] = 3.0 * rest + 0.2  # torn apart, both fingers holding: diverged
+  nodes[2] = 3.0 * rest  # torn apart with finger 0's loss clock running: the slip is the outcome
+  nodes[4] = 3.0 * rest  # already done: left as it was
+  nodes[5, 1] = np.nan  # a non-finite node: the finite check's, not a spread
+  xpos = np.concatenate([np.full((nworld, vert_start, 3), 5.0), nodes], axis=1)
+  qpos, qvel = np.zeros((nworld, nq)), np.zeros((nworld, nq))
+  qvel[3, nq - 1] = np.inf
+  qpos[5, 0] = np.nan
+  count = np.ones((nworld, 2), dtype=np.int32)
+  count[6] = 0  # both fingers off: their loss clocks start
+  lost_since = np.full((nworld, 2), np.nan)
+  lost_since[2, 0] = 0.003
+  done = np.zeros(nworld, dtype=np.int32)
+  done[4] = 1
+  timestep, step = 1e-3, 9
+  f32 = lambda a: wp.array(np.asarray(a, np.float32), dtype=float)  # noqa: E731
+  checks = warp_dynamic.DirectionChecks(
+    nworld, nq=nq, nv=nq, vert_start=vert_start, nvert=nvert, spread_limit=limit, timestep=timestep, grace=0.05,
+  )
+  batch = types.SimpleNamespace(
+    done=wp.array(done, dtype=int), diverged=wp.zeros(nworld, dtype=int), lost_since=f32(lost_since),
+    loss_time=f32(np.full(nworld, np.nan)), end_step=wp.zeros(nworld, dtype=int), spread=wp.zeros(nworld, dtype=float),
+  )
+  d = types.SimpleNamespace(qpos=f32(qpos), qvel=f32(qvel), flexvert_xpos=wp.array(xpos.astype(np.float32), dtype=wp.vec3))
+  step_counter, finger_count = wp.array([step], dtype=int), wp.array(count, dtype=int)
+  checks.launch(d, step_counter, finger_count, **vars(batch))
+
+  assert batch.done.numpy().tolist() == [0, 1, 1, 1, 1, 1, 0]
+  assert batch.diverged.numpy().tolist() == [0, kernels.DIVERGED_TORN, 0, kernels.DIVERGED_NONFINITE, 0,
+                                             kernels.DIVERGED_NONFINITE, 0]
+  assert batch.end_step.numpy().tolist() == [0, step + 1, step + 1, step + 1, 0, step + 1, 0]
+  assert batch.spread.numpy()[1] == pytest.approx(spread(nodes[1]), rel=FLOAT32_RTOL)
+  assert batch.spread.numpy()[[0, 2, 3, 4, 5, 6]].tolist() == [0.0] * 6
+  loss = batch.loss_time.numpy()
+  assert loss[2] == pytest.approx(0.003) and np.isnan(np.delete(loss, 2)).all()
+  np.testing.assert_allclose(batch.lost_since.numpy()[6], [(step + 1) * timestep] * 2, rtol=FLOAT32_RTOL)
+  assert np.isnan(batch.lost_since.numpy()[0]).all()
+  # the checks clear their sums each step: run again, world 0 stays sound
+  checks.launch(d, step_counter, finger_count, **vars(batch))
+  assert batch.done.numpy()[0] == 0 and checks.largest.numpy()[0] == pytest.approx(spread(nodes[0]), rel=FLOAT32_RTOL)

@@ -93,6 +93,19 @@ def exploded(gm, fork, speed: float, *, shift=(0.0, 0.0, 0.0)):
 TORN = r"runaway: the object spread to (\d+(\.\d*)?) times its rest size"
 
 
+def test_a_non_finite_object_is_not_called_torn_apart(prism):
+  # check_state looks every _CHECK_EVERY steps; a NaN seen by torn_apart in between is its to name
+  data = mujoco.MjData(prism.model)
+  mujoco.mj_setState(prism.model, data, prism.settled_state, mujoco_c._STATE)
+  mujoco.mj_forward(prism.model, data)
+  limit = prism.protocol.divergence.max_spread * float(mujoco_c.spread(prism.reference.nodes))
+  assert mujoco_c.torn_apart(prism, data, limit) == ""
+  data.flexvert_xpos[0] = 10.0
+  assert re.fullmatch(TORN, mujoco_c.torn_apart(prism, data, limit))
+  data.flexvert_xpos[0] = np.nan
+  assert mujoco_c.torn_apart(prism, data, limit) == ""
+
+
 @pytest.fixture(scope="module")
 def fork(prism):
   result, fork, _ = mujoco_c.run_grasp(prism, CENTRED, pickup=True, acceleration_fork=True)

@@ -21,6 +21,8 @@
 #   bash tools/gpu_session.sh paritynewton   # parity as above at tolerance 1e-4 with the Newton solver
 #   bash tools/gpu_session.sh ccd            # the box-vs-tetrahedron contact behind the CPU-device divergence, on CUDA
 #                                            # (CCD_LIMIT=S, default 300)
+#   bash tools/gpu_session.sh checks         # the direction batch's per-step checks against mjw.step, 800 worlds,
+#                                            # 300- and 2,000-node boxes (tools/bench_direction_checks.py)
 #   bash tools/gpu_session.sh concurrent     # the battery (tolerance 1e-4, cap $BATTERY_ITERATIONS, default 100), then
 #                                            # $CONCURRENT (default 4) batteries at once, one CUDA stream each
 #                                            # (CONCURRENT_BASELINE=0 skips the single battery: run `battery` with
@@ -45,7 +47,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -105,6 +107,7 @@ for stage in "$@"; do
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 \
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
+    checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \

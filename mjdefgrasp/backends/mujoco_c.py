@@ -355,11 +355,12 @@ def check_state(data: mujoco.MjData) -> None:
 
 def torn_apart(gm: GraspModel, data: mujoco.MjData, limit: float) -> str:
   """Why the flex object counts as torn apart (its nodes spread beyond limit [m] from their
-  centroid: DivergenceConfig.max_spread times the rest spread), or "" (a rigid object cannot tear)."""
+  centroid: DivergenceConfig.max_spread times the rest spread), or "" (a rigid object cannot tear;
+  a non-finite spread is check_state's to name)."""
   if gm.object_geoms is not None:
     return ""
   size = float(spread(data.flexvert_xpos))
-  if size <= limit:
+  if not size > limit:
     return ""
   return f"runaway: the object spread to {size / (limit / gm.protocol.divergence.max_spread):.3g} times its rest size"
 

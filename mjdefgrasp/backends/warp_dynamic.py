@@ -187,6 +187,58 @@ def _conditions_model(model: mujoco.MjModel, gm: mujoco_c.GraspModel, test: Dyna
   return out
 
 
+class DirectionChecks:
+  """mujoco_c.run_direction's per-step checks of a direction batch: a finite state, the object
+  not torn apart, the fingers' loss clocks. One thread per (world, degree of freedom or node),
+  then one per world for the decisions; the per-step sums live here, cleared at each launch.
+
+  nq, nv: the model's; vert_start, nvert: the object flex's first vertex and vertex count;
+  spread_limit: largest node distance from the nodes' centroid [m]; timestep [s]; grace: how long
+  a finger may be off the object before it counts as lost [s].
+  """
+
+  def __init__(
+    self, nworld: int, *, nq: int, nv: int, vert_start: int, nvert: int, spread_limit: float, timestep: float,
+    grace: float,
+  ):
+    self.nworld, self.vert_start, self.nvert = nworld, vert_start, nvert
+    self.width = max(nq, nv, nvert)
+    self.spread_limit, self.timestep, self.grace = spread_limit, timestep, grace
+    self.nonfinite = wp.zeros(nworld, dtype=int)
+    self.centre_sum = wp.zeros(nworld, dtype=wp.vec3)  # [m], shape (nworld,)
+    self.largest = wp.zeros(nworld, dtype=float)  # [m], shape (nworld,)
+
+  def launch(
+    self, d: mjw.Data, step_counter: wp.array, finger_count: wp.array, *, done: wp.array, diverged: wp.array,
+    lost_since: wp.array, loss_time: wp.array, end_step: wp.array, spread: wp.array,
+  ) -> None:
+    """Checks this step's state; a world that ends gets done, end_step and diverged (or
+    loss_time), as direction_events_kernel and object_spread_kernel describe.
+
+    step_counter: the step index, shape (1,); finger_count: contacts per finger, shape (nworld, 2);
+    lost_since: when each finger's loss clock started, relative [s], shape (nworld, 2), NaN while
+    it holds; loss_time [s], end_step, spread [m]: shape (nworld,).
+    """
+    n = self.nworld
+    wp.launch(kernels.clear_direction_checks_kernel, dim=n, inputs=[self.nonfinite, self.centre_sum, self.largest])
+    wp.launch(
+      kernels.direction_state_kernel, dim=(n, self.width),
+      inputs=[done, d.qpos, d.qvel, d.flexvert_xpos, self.vert_start, self.nvert], outputs=[self.nonfinite, self.centre_sum],
+    )
+    wp.launch(
+      kernels.node_spread_kernel, dim=(n, self.nvert),
+      inputs=[done, d.flexvert_xpos, self.vert_start, self.nvert, self.centre_sum], outputs=[self.largest],
+    )
+    wp.launch(
+      kernels.object_spread_kernel, dim=n, inputs=[step_counter, self.largest, self.spread_limit, lost_since],
+      outputs=[done, diverged, loss_time, end_step, spread],
+    )
+    wp.launch(
+      kernels.direction_events_kernel, dim=n, inputs=[step_counter, self.timestep, self.grace, self.nonfinite, finger_count],
+      outputs=[done, diverged, lost_since, loss_time, end_step],
+    )
+
+
 class _DirectionBatch:
   """One attempt of one test's batch (current Warp device)."""
 
@@ -260,6 +312,10 @@ class _DirectionBatch:
     self.rest_spread = float(spread(gm.reference.nodes))
     self.spread_limit = float(gm.protocol.divergence.max_spread) * self.rest_spread
     self.spread = wp.zeros(n, dtype=float)
+    self.checks = DirectionChecks(
+      n, nq=int(cmodel.nq), nv=int(cmodel.nv), vert_start=self.vert_start, nvert=self.nvert,
+      spread_limit=self.spread_limit, timestep=self.timestep, grace=self.grace,
+    )
     self.lost_since = wp.array(np.full((n, 2), np.nan, dtype=np.float32), dtype=float)
     self.loss_time = wp.array(np.full(n, np.nan, dtype=np.float32), dtype=float)
     self.end_step = wp.zeros(n, dtype=int)
@@ -276,7 +332,7 @@ class _DirectionBatch:
     wp.launch(kernels.gather_float_kernel, dim=self.nworld, inputs=[states.time, index], outputs=[self.d.time])
 
   def _step(self) -> None:
-    m, d, t, c = self.m, self.d, self.target, self.contacts
+    m, d, t = self.m, self.d, self.target
     mjw.kinematics(m, d)
     wp.launch(
       kernels.trajectory_kernel, dim=self.nworld,
@@ -287,15 +343,10 @@ class _DirectionBatch:
     mjw.step(m, d)
     self.hand.sense(m, d)
     self.solver.record(d, self.done, 1)
-    wp.launch(
-      kernels.object_spread_kernel, dim=self.nworld,
-      inputs=[self.step_counter, d.flexvert_xpos, self.vert_start, self.nvert, self.spread_limit, self.lost_since],
-      outputs=[self.done, self.diverged, self.loss_time, self.end_step, self.spread],
-    )
-    wp.launch(
-      kernels.direction_events_kernel, dim=self.nworld,
-      inputs=[self.step_counter, self.timestep, self.grace, d.qpos, d.qvel, c["count"]],
-      outputs=[self.done, self.diverged, self.lost_since, self.loss_time, self.end_step],
+    self.checks.launch(
+      d, self.step_counter, self.contacts["count"],
+      done=self.done, diverged=self.diverged, lost_since=self.lost_since, loss_time=self.loss_time,
+      end_step=self.end_step, spread=self.spread,
     )
     if self.test is DynamicTest.REORIENT:
       wp.launch(

@@ -7,7 +7,8 @@ semantics per world (tests/test_backend_warp_kernels.py checks them against the 
 * `hand_control_kernel` ↔ `mjdefgrasp.hand.control.hand_control` with `composite_inertia`
 * `finger_contacts_kernel` ↔ `mjdefgrasp.hand.sensing.contacts_per_finger` (forces, counts, point sums)
 * `pickup_events_kernel` ↔ the per-step checks of `mujoco_c._simulate_pickup`
-* `object_spread_kernel` ↔ `mujoco_c.torn_apart` in `mujoco_c.run_direction`
+* `direction_state_kernel`, `node_spread_kernel`, `object_spread_kernel`, `direction_events_kernel`
+  ↔ `mujoco_c.check_state`, `mujoco_c.torn_apart` and the loss clocks of `mujoco_c.run_direction`
 
 Times are NaN where the C backend uses NaN ("not yet"). Everything is float32 (MuJoCo Warp's
 `float`); quaternions are stored as vec4 (w, x, y, z), MuJoCo's order, not Warp's wp.quat.
@@ -812,12 +813,73 @@ def trajectory_kernel(
 
 
 @wp.kernel
+def clear_direction_checks_kernel(
+  nonfinite: wp.array(dtype=int), centre_sum: wp.array(dtype=wp.vec3), largest: wp.array(dtype=float)
+):
+  w = wp.tid()
+  nonfinite[w] = 0
+  centre_sum[w] = wp.vec3(0.0)
+  largest[w] = 0.0
+
+
+@wp.kernel
+def direction_state_kernel(
+  done: wp.array(dtype=int),
+  qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
+  flexvert_xpos: wp.array2d(dtype=wp.vec3),
+  vert_start: int,
+  nvert: int,
+  nonfinite: wp.array(dtype=int),
+  centre_sum: wp.array(dtype=wp.vec3),
+):
+  """One thread per (world, index), as divergence_kernel in the pickup: a non-finite qpos or qvel
+  entry flags the world; the object's nodes are summed for their centroid (node_spread_kernel).
+
+  A loop over the nodes in one thread per world would leave the card idle at a few hundred worlds
+  and read each world's nodes with a stride of the whole flex between neighbouring threads.
+  """
+  w, i = wp.tid()
+  if done[w] != 0:
+    return
+  if i < qpos.shape[1]:
+    if not wp.isfinite(qpos[w, i]):
+      nonfinite[w] = 1
+  if i < qvel.shape[1]:
+    if not wp.isfinite(qvel[w, i]):
+      nonfinite[w] = 1
+  if i < nvert:
+    wp.atomic_add(centre_sum, w, flexvert_xpos[w, vert_start + i])
+
+
+@wp.kernel
+def node_spread_kernel(
+  done: wp.array(dtype=int),
+  flexvert_xpos: wp.array2d(dtype=wp.vec3),
+  vert_start: int,
+  nvert: int,
+  centre_sum: wp.array(dtype=wp.vec3),
+  largest: wp.array(dtype=float),
+):
+  """One thread per (world, node): the largest node distance from the nodes' centroid [m].
+
+  A non-finite distance is left out (it fails no comparison in object_spread_kernel either), for
+  direction_events_kernel's finite check to catch.
+  """
+  w, v = wp.tid()
+  if done[w] != 0:
+    return
+  distance = wp.length(flexvert_xpos[w, vert_start + v] - centre_sum[w] / float(nvert))
+  if wp.isfinite(distance):
+    wp.atomic_max(largest, w, distance)
+
+
+@wp.kernel
 def direction_events_kernel(
   step: wp.array(dtype=int),
   timestep: float,
   grace: float,
-  qpos: wp.array2d(dtype=float),
-  qvel: wp.array2d(dtype=float),
+  nonfinite: wp.array(dtype=int),
   finger_count: wp.array2d(dtype=int),
   # state, updated in place
   done: wp.array(dtype=int),
@@ -828,21 +890,15 @@ def direction_events_kernel(
 ):
   """mujoco_c.run_direction's per-step checks, per world; times relative to the fork [s].
 
-  The relative time is (step + 1) h, exact, rather than float32 data.time − t0.
+  nonfinite: direction_state_kernel's flag of this step's state. The relative time is
+  (step + 1) h, exact, rather than float32 data.time − t0.
   """
   w = wp.tid()
   if done[w] != 0:
     return
   k = step[0]
   t = float(k + 1) * timestep
-  finite = bool(True)
-  for i in range(qpos.shape[1]):
-    if not wp.isfinite(qpos[w, i]):
-      finite = False
-  for i in range(qvel.shape[1]):
-    if not wp.isfinite(qvel[w, i]):
-      finite = False
-  if not finite:
+  if nonfinite[w] != 0:
     diverged[w] = 1
     done[w] = 1
     end_step[w] = k + 1
@@ -867,9 +923,7 @@ def direction_events_kernel(
 @wp.kernel
 def object_spread_kernel(
   step: wp.array(dtype=int),
-  flexvert_xpos: wp.array2d(dtype=wp.vec3),
-  vert_start: int,
-  nvert: int,
+  largest: wp.array(dtype=float),
   limit: float,
   lost_since: wp.array2d(dtype=float),
   # state, updated in place
@@ -880,23 +934,16 @@ def object_spread_kernel(
   spread: wp.array(dtype=float),
 ):
   """mujoco_c.run_direction's torn_apart check, every step, per world: the largest node distance
-  from the nodes' centroid [m] beyond limit [m] ends the world, as diverged (DIVERGED_TORN), or
-  as the slip already under way when a finger's loss clock runs (lost_since, relative [s]).
+  from the nodes' centroid [m] (node_spread_kernel's) beyond limit [m] ends the world, as
+  diverged (DIVERGED_TORN), or as the slip already under way when a finger's loss clock runs
+  (lost_since, relative [s]).
 
-  Runs before direction_events_kernel, so lost_since is the previous step's, as in C; a
-  non-finite distance fails no comparison here and is left to that kernel's finite check.
+  Runs before direction_events_kernel, so lost_since is the previous step's, as in C.
   """
   w = wp.tid()
   if done[w] != 0:
     return
-  centre = wp.vec3(0.0)
-  for i in range(nvert):
-    centre += flexvert_xpos[w, vert_start + i]
-  centre = centre / float(nvert)
-  largest = float(0.0)
-  for i in range(nvert):
-    largest = wp.max(largest, wp.length(flexvert_xpos[w, vert_start + i] - centre))
-  if largest > limit:
+  if largest[w] > limit:
     k = step[0]
     done[w] = 1
     end_step[w] = k + 1
@@ -905,7 +952,7 @@ def object_spread_kernel(
       if not wp.isnan(lost_since[w, f]):
         first = wp.min(first, lost_since[w, f])
     if first == wp.inf:
-      spread[w] = largest
+      spread[w] = largest[w]
       diverged[w] = DIVERGED_TORN
     else:
       loss_time[w] = first

@@ -94,7 +94,7 @@ TORN = r"runaway: the object spread to (\d+(\.\d*)?) times its rest size"
 
 
 def test_a_non_finite_object_is_not_called_torn_apart(prism):
-  # check_state looks every _CHECK_EVERY steps; a NaN seen by torn_apart in between is its to name
+  # a NaN spread is named by check_state, which run_direction calls after it every step
   data = mujoco.MjData(prism.model)
   mujoco.mj_setState(prism.model, data, prism.settled_state, mujoco_c._STATE)
   mujoco.mj_forward(prism.model, data)
@@ -134,6 +134,29 @@ def test_object_torn_apart_in_a_dynamic_test_fails_the_direction(prism, fork, te
   assert not unchecked.diverged
   if test is DynamicTest.LINEAR:
     assert np.isfinite(unchecked.failure_acceleration) and not unchecked.timed_out
+
+
+def test_a_state_gone_non_finite_between_checks_fails_the_direction_at_once(prism, fork):
+  # the node goes NaN inside the 4th step (MuJoCo's control callback runs within mj_step), off
+  # the squeeze's every-_CHECK_EVERY-steps rhythm: the direction must end there, not run on
+  node_bodies = prism.model.flex_vertbodyid[prism.model.flex_vertbodyid >= 0]
+  joint = prism.model.body_jntadr[node_bodies[prism.model.body_jntnum[node_bodies] > 0][0]]
+  address, dt, calls = prism.model.jnt_qposadr[joint], prism.model.opt.timestep, []
+
+  def poison(model, data):
+    calls.append(data.time)
+    if len(calls) == 4:
+      data.qpos[address] = np.nan
+
+  mujoco.set_mjcb_control(poison)
+  try:
+    run = mujoco_c.run_direction(prism, fork, DynamicTest.REORIENT, 0)
+  finally:
+    mujoco.set_mjcb_control(None)
+  assert run.diverged and re.fullmatch(r"non-finite state \(NaN or inf\)|MuJoCo flagged a bad .*", run.failure_reason), (
+    run.failure_reason)
+  assert run.sim_time <= 5 * dt + 1e-12
+  assert np.all(np.isnan(run.deformation)) and np.all(np.isnan(run.stresses))
 
 
 def _direction(test: DynamicTest, k: int, *, diverged: bool = False) -> mujoco_c.DirectionResult:

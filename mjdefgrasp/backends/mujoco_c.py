@@ -730,8 +730,6 @@ def run_direction(
         target = discrete_target(trajectory, data.time, dt)
         control.apply_hand_control(model, data, ids, target, gains)
         mujoco.mj_step(model, data)
-        if step % _CHECK_EVERY == 0:
-          check_state(data)
         # every step: an object thrown apart loses its contacts within a few steps. A slip
         # already under way (a finger's loss clock running) is the test's outcome, and what
         # the object does after it (it can come apart as it leaves the pads) does not undo it.
@@ -741,6 +739,9 @@ def run_direction(
           break
         if torn:
           raise _Diverged(torn)
+        # every step too, after the spread (the Warp batch's order): torn_apart leaves a NaN
+        # spread to this check, and a direction can end (its last angle recorded) between checks
+        check_state(data)
         contacts = _contacts(gm, model, data)
         lost_since = np.where(contacts.in_contact, np.nan, np.where(np.isnan(lost_since), data.time, lost_since))
         if np.any(data.time - lost_since > grace):

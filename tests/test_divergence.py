@@ -30,14 +30,18 @@ def prism():
   return mujoco_c.prepare(build_scene(load_object("prism"), Material(young=2e5)), SHORT)
 
 
+def _node_address(model, field: str) -> int:
+  """Index into qpos or qvel (field) of the first object node's first degree of freedom."""
+  node_bodies = model.flex_vertbodyid[model.flex_vertbodyid >= 0]
+  joint = model.body_jntadr[node_bodies[model.body_jntnum[node_bodies] > 0][0]]
+  return int(model.jnt_qposadr[joint] if field == "qpos" else model.jnt_dofadr[joint])
+
+
 def _poisoned(gm, field: str, value: float):
   """gm whose settled state has one object degree of freedom's position or velocity set to value."""
   data = mujoco.MjData(gm.model)
   mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco_c._STATE)
-  node_bodies = gm.model.flex_vertbodyid[gm.model.flex_vertbodyid >= 0]
-  joint = gm.model.body_jntadr[node_bodies[gm.model.body_jntnum[node_bodies] > 0][0]]
-  address = gm.model.jnt_qposadr[joint] if field == "qpos" else gm.model.jnt_dofadr[joint]
-  getattr(data, field)[address] = value
+  getattr(data, field)[_node_address(gm.model, field)] = value
   state = np.empty_like(gm.settled_state)
   mujoco.mj_getState(gm.model, data, state, mujoco_c._STATE)
   return dataclasses.replace(gm, settled_state=state)
@@ -139,9 +143,7 @@ def test_object_torn_apart_in_a_dynamic_test_fails_the_direction(prism, fork, te
 def test_a_state_gone_non_finite_between_checks_fails_the_direction_at_once(prism, fork):
   # the node goes NaN inside the 4th step (MuJoCo's control callback runs within mj_step), off
   # the squeeze's every-_CHECK_EVERY-steps rhythm: the direction must end there, not run on
-  node_bodies = prism.model.flex_vertbodyid[prism.model.flex_vertbodyid >= 0]
-  joint = prism.model.body_jntadr[node_bodies[prism.model.body_jntnum[node_bodies] > 0][0]]
-  address, dt, calls = prism.model.jnt_qposadr[joint], prism.model.opt.timestep, []
+  address, dt, calls = _node_address(prism.model, "qpos"), prism.model.opt.timestep, []
 
   def poison(model, data):
     calls.append(data.time)

@@ -38,7 +38,8 @@ from mjdefgrasp.tetra.tetmesh import TetMesh
 # Where the hand waits while the object settles: far above the platform, out of every contact.
 _PARKED_POSE = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
-# Divergence is checked every this many steps (a NaN propagates; a few ms of delay is harmless).
+# Squeeze and pickup check divergence every this many steps (a NaN propagates; a few ms of delay is
+# harmless); a dynamic-test direction checks every step, since it can end between two such checks.
 _CHECK_EVERY = 10
 # MuJoCo's warnings for a position, velocity or acceleration beyond mjMAXVAL or not finite.
 _BAD_STATE_WARNINGS = {

@@ -13,6 +13,8 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--warp-iterations scene 100]         (and per solver iteration cap)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
       [--c-dir DIR [--c-only | --c-table]]  (C run first, elsewhere: see below)
+  python tools/parity_warp.py --compare C_TABLE WARP_TABLE   (two saved results.parquet, same grasps:
+                                        the criteria again, simulating nothing)
 
 The MuJoCo C side can run on another machine first: `--c-dir DIR --c-only` samples the grasps into
 DIR/grasps.npy and evaluates them there; a later run with the same `--c-dir` (the folder carried
@@ -122,7 +124,17 @@ def main() -> None:
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
   parser.add_argument("--c-table", action="store_true",
                       help="take C's results from --c-dir's c/results.parquet as they are (its per-grasp files need not come along)")
+  parser.add_argument("--compare", type=pathlib.Path, nargs=2, metavar=("C_TABLE", "WARP_TABLE"),
+                      help="compare two saved results tables (same grasps, same order) and simulate nothing")
   args = parser.parse_args()
+  if args.compare:
+    import pandas as pd
+
+    c, w = (pd.read_parquet(table) for table in args.compare)
+    if len(c) != len(w) or not np.array_equal(c.grasp_id.to_numpy(), w.grasp_id.to_numpy()):
+      parser.error("--compare: the two tables do not hold the same grasps in the same order")
+    print_row(compare(c, w))
+    return
   if (args.c_only or args.c_table) and args.c_dir is None:
     parser.error("--c-only and --c-table need --c-dir")
 
@@ -176,16 +188,24 @@ def main() -> None:
     solver_text = "the scene's solver (CG)" if solver is None else f"solver {solver}"
     print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
-    print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
-          f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %)")
-    print_columns(row)
-    print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
+    print_row(row)
     if args.json:  # after each run, so a run cut short keeps the ones before
       args.json.write_text(json.dumps(dict(
         object=args.object, young=args.young, grasps=args.grasps, tests=args.tests, device=args.device,
         c_wall_s=None if c_reused else c_wall, c_reused=c_reused, runs=runs,
       ), indent=2, default=float))
       print(f"wrote {args.json}")
+
+
+def print_row(row: dict) -> None:
+  """compare()'s criteria, the grasps whose status differs, then the per-column lines."""
+  print(f"  same status {100 * row['same_status']:.0f} %, same pickup_success {100 * row['same_pickup_success']:.0f} %"
+        f" (goal >= {100 * GOAL_SAME_SUCCESS:.0f} %); statuses C {row['statuses_c']}, Warp {row['statuses_warp']}")
+  for grasp in row["status_differs"]:
+    print(f"    grasp {grasp['grasp_id']}: C {grasp['status_c']} (pickup_slip {grasp['pickup_slip_c']:.3g} m),"
+          f" Warp {grasp['status_warp']} (pickup_slip {grasp['pickup_slip_warp']:.3g} m) {grasp['failure_reason_warp'] or ''}")
+  print_columns(row)
+  print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
 
 
 def print_columns(row: dict) -> None:
@@ -214,8 +234,16 @@ def compare(c, w) -> dict:
                               median_value=float(np.median(np.abs(cv[both]))))
       pooled.append(diffs)
   overall = float(np.median(np.concatenate(pooled))) if pooled else float("nan")
+  differs = c.status.to_numpy() != w.status.to_numpy()
+  status_differs = [
+    dict(grasp_id=int(c.grasp_id.iloc[i]), status_c=c.status.iloc[i], status_warp=w.status.iloc[i],
+         pickup_slip_c=float(c.pickup_slip.iloc[i]), pickup_slip_warp=float(w.pickup_slip.iloc[i]),
+         failure_reason_c=c.failure_reason.iloc[i], failure_reason_warp=w.failure_reason.iloc[i])
+    for i in np.flatnonzero(differs)
+  ]
   return dict(same_status=same_status, same_pickup_success=same_success, per_column=per_column, median_relative=overall,
-              statuses_c=c.status.value_counts().to_dict(), statuses_warp=w.status.value_counts().to_dict())
+              statuses_c=c.status.value_counts().to_dict(), statuses_warp=w.status.value_counts().to_dict(),
+              status_differs=status_differs)
 
 
 if __name__ == "__main__":

@@ -67,6 +67,25 @@ def test_concurrent_batteries_match_each_battery_alone(units):
   assert alone[0][0][0].deformation_max != alone[1][0][0].deformation_max
 
 
+def test_fixed_solve_loops_give_what_conditional_loops_give(units):
+  """graph_conditional=False (MuJoCo Warp's solve loops run to their caps, converged worlds idle:
+  what lets batches on separate streams overlap) changes the cost of a step, not its result."""
+  unit = units[0]
+  default, fixed = (
+    warp_dynamic.run_battery_batch(unit, POSES[:2], PROTOCOL, graph_conditional=flag, **OPTIONS) for flag in (None, False)
+  )
+  for a, b in zip(default[0], fixed[0]):
+    assert a.status == b.status
+    for name in CONTINUOUS:
+      assert _same(getattr(a, name), getattr(b, name)), name
+    np.testing.assert_array_equal(a.arrays["positions_at_force"], b.arrays["positions_at_force"])
+  assert default[1].keys() == fixed[1].keys() and default[1]
+  for key, runs in default[1].items():
+    for direction, run in runs.items():
+      assert _same(run.failure_acceleration, fixed[1][key][direction].failure_acceleration)
+  assert {n: r.steps for n, r in default[2].items()} == {n: r.steps for n, r in fixed[2].items()}
+
+
 def test_read_on_stream_reads_what_numpy_reads():
   rng = np.random.default_rng(0)
   with wp.ScopedDevice("cpu"):

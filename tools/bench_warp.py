@@ -212,9 +212,11 @@ def status_counts(results) -> dict[str, int]:
 
 
 def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tests: frozenset[str], tolerance,
-                         iterations, solver, device: str, label: str, units: int) -> dict:
+                         iterations, solver, device: str, label: str, units: int, graph_conditional: bool | None = None,
+                         chunk_steps: int = 50) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
-  repeated modulus is another unit to the card); their wall time and the study at that rate."""
+  repeated modulus is another unit to the card); their wall time and the study at that rate.
+  graph_conditional, chunk_steps: as warp_dynamic.battery_steps takes them."""
   prepared = []
   for k in range(count):
     scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)])
@@ -230,7 +232,8 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   loops = [
     warp_dynamic.battery_steps(
       unit, poses, ProtocolConfig(), tests=tests, device=device, iterations=iterations, tolerance=tolerance, solver=solver,
-      on_batch=lambda batch, report, k=k: batch_ended(k, batch, report),
+      on_batch=lambda batch, report, k=k: batch_ended(k, batch, report), graph_conditional=graph_conditional,
+      chunk_steps=chunk_steps,
     )
     for k, unit in enumerate(prepared)
   ]
@@ -239,10 +242,13 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   statuses = status_counts([r for results, _, _ in values for r in results])
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
   hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
-  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once, Warp solver tolerance {label}: {wall:.1f} s wall,"
+  loops = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
+  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once ({loops}, chunks of {chunk_steps} steps),"
+        f" Warp solver tolerance {label}: {wall:.1f} s wall,"
         f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
         + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})" if hours is not None else ""))
   return dict(batteries=count, grasps=len(poses), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
+              graph_conditional=graph_conditional, chunk_steps=chunk_steps,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
 
 
@@ -271,6 +277,11 @@ def main() -> None:
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
                       help="tests of the battery runs (default all four; the study is projected only then)")
+  parser.add_argument("--concurrent-unconditional", action="store_true",
+                      help="with --concurrent, the concurrent batteries' solve loops as fixed loops of the iteration cap"
+                           " (MuJoCo Warp's graph_conditional off; tools/bench_streams.py measures why)")
+  parser.add_argument("--concurrent-chunk-steps", type=int, default=50,
+                      help="with --concurrent, the concurrent batteries' steps between host checks (default 50, the battery's)")
   parser.add_argument("--no-single-battery", action="store_true",
                       help="with --concurrent, skip the single battery (its baseline measured by an earlier run on the same machine)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
@@ -283,9 +294,9 @@ def main() -> None:
   whole = battery_tests == warp_dynamic.TESTS  # the study is projected from whole batteries only
   if args.no_single_battery and not args.concurrent:
     _fail("--no-single-battery runs only the --concurrent batteries; give --concurrent K")
-  for n in (args.steps, args.warmup):
+  for n in (args.steps, args.warmup, args.concurrent_chunk_steps):
     if n % warp_backend.CHECK_EVERY:
-      _fail(f"--steps and --warmup must be multiples of {warp_backend.CHECK_EVERY}")
+      _fail(f"--steps, --warmup and --concurrent-chunk-steps must be multiples of {warp_backend.CHECK_EVERY}")
 
   device_name = wp.get_device(args.device).name if args.device == "cuda" else platform.processor()
   out = dict(card=device_name, cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
@@ -411,7 +422,9 @@ def main() -> None:
       for count in args.concurrent:
         entry.setdefault("concurrent", []).append(
           concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
-                               solver=solver, device=args.device, label=tol, units=units)
+                               solver=solver, device=args.device, label=tol, units=units,
+                               graph_conditional=False if args.concurrent_unconditional else None,
+                               chunk_steps=args.concurrent_chunk_steps)
         )
     out["objects"][name] = entry
   if args.json:

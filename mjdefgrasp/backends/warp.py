@@ -150,6 +150,12 @@ def put_warp_model(model: mujoco.MjModel):
   return m
 
 
+def set_graph_conditional(m, graph_conditional: bool | None) -> None:
+  """Sets MuJoCo Warp's `opt.graph_conditional` on `m` (one batch's Model); None leaves its default."""
+  if graph_conditional is not None:
+    m.opt.graph_conditional = bool(graph_conditional)
+
+
 def install_contact_filter(m, nworld: int) -> wp.array:
   """Installs MuJoCo Warp's contact-filter callback on `m` (one batch's Model); returns its count
   of degenerate contacts per world, shape (nworld,), int, added to at every step.
@@ -503,6 +509,7 @@ def pickup_batch_steps(
   resume: Resume | None = None,
   hold_time: float | None = None,
   progress: str | None = None,
+  graph_conditional: bool | None = None,
 ) -> Generator[None, None, BatchOutcome]:
   """Squeeze + pickup of every pose as worlds of one batch (run_pickup_batch), with its BatchReport;
   `sizes` overrides the derived buffer sizes.
@@ -519,7 +526,11 @@ def pickup_batch_steps(
   capture_squeezed: also return each world's state at F_p convergence (BatchOutcome.squeezed).
   resume: start from captured states instead (poses_mesh: each resumed world's grasp pose);
   hold_time: the pickup hold [s] (None: the protocol's). progress: show a bar of finished worlds
-  with this description (None: no bar).
+  with this description (None: no bar). graph_conditional: MuJoCo Warp's `opt.graph_conditional`
+  on the batch's model (None: MuJoCo Warp's default, its solve loops as CUDA conditional nodes;
+  False: fixed loops of the iteration caps, converged worlds idle in them). The form changes a
+  step's cost, not its result (tests/test_warp_concurrent.py); tools/bench_streams.py and
+  `bench_warp.py --concurrent-unconditional` time it against the default on the GPU.
   As a generator (a host loop for `run_concurrently`) it yields after launching each chunk;
   simulate_pickup_batch runs it to its end and returns the BatchOutcome.
   """
@@ -542,7 +553,7 @@ def pickup_batch_steps(
     if not overflow:
       batch = _Batch(
         wgm, poses, sizes, iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
-        capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time,
+        capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, graph_conditional=graph_conditional,
       )
       overflow = yield from batch.run(
         chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
@@ -832,6 +843,7 @@ class _Batch:
     self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None,
     tolerance: float | None = None, solver: SolverMethod | str | None = None, fork_delay: float | None = None,
     capture_squeezed: bool = False, resume: Resume | None = None, hold_time: float | None = None,
+    graph_conditional: bool | None = None,
   ):
     gm, model = wgm.grasp, with_solver(wgm.model, solver)
     ids = gm.hand
@@ -846,6 +858,7 @@ class _Batch:
       if not tolerance > 0:
         raise InputError(f"solver tolerance must be > 0, got {tolerance}")
       self.m.opt.tolerance.fill_(float(tolerance))
+    set_graph_conditional(self.m, graph_conditional)
     warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = install_contact_filter(self.m, n)
     self.d = put_batch(model, wgm.settled, n, sizes)

@@ -246,7 +246,7 @@ class _DirectionBatch:
     self, wgm: warp_backend.WarpGraspModel, forks: list[Fork], directions: np.ndarray, test: DynamicTest,
     dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
     solver: warp_backend.SolverMethod | str | None = None, device_states: warp_backend.DeviceStates | None = None,
-    sources: np.ndarray | None = None,
+    sources: np.ndarray | None = None, graph_conditional: bool | None = None,
   ):
     gm = wgm.grasp
     ids = gm.hand
@@ -260,6 +260,7 @@ class _DirectionBatch:
       self.m.opt.iterations = int(iterations)
     if tolerance is not None:
       self.m.opt.tolerance.fill_(float(tolerance))
+    warp_backend.set_graph_conditional(self.m, graph_conditional)
     warp_passive.install_warp_passive(self.m, cmodel, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = warp_backend.install_contact_filter(self.m, n)
     # per-world finger locks: eq_data batched over worlds
@@ -407,6 +408,7 @@ def direction_batch_steps(
   device_states: warp_backend.DeviceStates | None = None,
   sources: np.ndarray | None = None,
   progress: str | None = None,
+  graph_conditional: bool | None = None,
 ) -> Generator[None, None, tuple[list[dict[int, DirectionResult]], DirectionBatchReport]]:
   """Every direction of `test` from every fork, as len(forks) × len(directions) worlds of one batch.
 
@@ -416,7 +418,7 @@ def direction_batch_steps(
   device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
   then seeded on the device (state forking, no host round trip) and `forks` supply only the
   small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
-  worlds with this description (None: no bar).
+  worlds with this description (None: no bar). graph_conditional: as in warp.pickup_batch_steps.
   As a generator it yields after launching each chunk; run_direction_batch runs it to its end.
   """
   if not forks:
@@ -441,7 +443,7 @@ def direction_batch_steps(
     warp_backend.advance(bar, 0)
     batch = _DirectionBatch(
       wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance, solver=solver,
-      device_states=device_states, sources=sources,
+      device_states=device_states, sources=sources, graph_conditional=graph_conditional,
     )
     overflow = yield from batch.run(
       chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
@@ -523,6 +525,7 @@ def reorient_fork_steps(
   tolerance: float | None = None,
   solver: warp_backend.SolverMethod | str | None = None,
   progress: bool = False,
+  graph_conditional: bool | None = None,
 ) -> Generator[None, None, tuple[ForkSet, warp_backend.BatchReport | None]]:
   """The reorientation test's forks, one batch: mujoco_c._reorient_fork on the device.
 
@@ -558,7 +561,7 @@ def reorient_fork_steps(
   raised = yield from warp_backend.pickup_batch_steps(
     wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
     iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=dynamic.fork_delay, resume=resume,
-    hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None,
+    hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None, graph_conditional=graph_conditional,
   )
   return ForkSet.of(raised, worlds, len(outcome.results)), raised.report
 
@@ -581,6 +584,7 @@ def battery_steps(
   solver: warp_backend.SolverMethod | str | None = None,
   progress: bool = False,
   on_batch: Callable[[str, object], None] | None = None,
+  graph_conditional: bool | None = None,
 ) -> Generator[
   None, None,
   tuple[list[warp_backend.PickupResult], dict[tuple[int, str], dict[int, DirectionResult]], dict[str, object]],
@@ -599,7 +603,8 @@ def battery_steps(
   from a second batch resumed from the F_p-converged states (reorient_forks); nothing is
   simulated twice.
   directions: a subset of direction indices (tests); iterations, tolerance, solver: as in
-  warp.simulate_pickup_batch; progress: a bar of finished worlds per batch on stderr;
+  warp.simulate_pickup_batch; graph_conditional: as in warp.pickup_batch_steps; progress: a bar
+  of finished worlds per batch on stderr;
   on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
   mid-battery (a benchmark under a time limit) still has the batches that finished.
   As a generator it yields after launching each chunk of each batch, so several batteries can
@@ -618,7 +623,7 @@ def battery_steps(
   outcome = yield from warp_backend.pickup_batch_steps(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
     solver=solver, fork_delay=dynamic.fork_delay if acceleration else None, capture_squeezed="reorient" in tests,
-    progress="squeeze + pickup" if progress else None,
+    progress="squeeze + pickup" if progress else None, graph_conditional=graph_conditional,
   )
   results = outcome.results
   reports: dict[str, object] = {"pickup": outcome.report}
@@ -627,7 +632,7 @@ def battery_steps(
   if "reorient" in tests:
     forks["reorient"], report = yield from reorient_fork_steps(
       wgm, outcome, poses_mesh, protocol, dynamic=dynamic, device=device, chunk_steps=chunk_steps,
-      iterations=iterations, tolerance=tolerance, solver=solver, progress=progress,
+      iterations=iterations, tolerance=tolerance, solver=solver, progress=progress, graph_conditional=graph_conditional,
     )
     if report is not None:
       reports["reorient_fork"] = report
@@ -644,7 +649,7 @@ def battery_steps(
       wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
-      sizes=direction_sizes(wgm, _DYNAMIC[name], at_least=needed),
+      sizes=direction_sizes(wgm, _DYNAMIC[name], at_least=needed), graph_conditional=graph_conditional,
     )
     needed = reports[name].sizes.at_least(needed)
     report_batch(name, reports[name])

@@ -27,7 +27,13 @@
 #                                            # $CONCURRENT (default 4) batteries at once, one CUDA stream each
 #                                            # (CONCURRENT_BASELINE=0 skips the single battery: run `battery` with
 #                                            # BATTERY_ITERATIONS=100 on the same warm machine first;
-#                                            # BATTERY_TESTS=pickup runs only that test, in both stages)
+#                                            # BATTERY_TESTS=pickup runs only that test, in both stages;
+#                                            # CONCURRENT_ARGS="--concurrent-unconditional --concurrent-chunk-steps 10"
+#                                            # runs the concurrent ones with fixed solve loops and short chunks)
+#   bash tools/gpu_session.sh streams        # do batches on separate streams step at once? graphs of 3 x 50 worlds in
+#                                            # turn, at once, in the host loop's pattern, and as one 150-world batch,
+#                                            # solve loops conditional and fixed (tools/bench_streams.py; STREAMS_ARGS
+#                                            # adds its options, e.g. "--moduli 2e4 2e5 2e6")
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -47,7 +53,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -107,12 +113,13 @@ for stage in "$@"; do
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 \
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
+    streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;
     checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \
                   --c-seconds 1 --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} \
-                  $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) --json "$OUT/concurrent.json" ;;
+                  $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) ${CONCURRENT_ARGS:-} --json "$OUT/concurrent.json" ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

@@ -58,8 +58,7 @@ def in_contact_batch(wgm, nworld: int, *, seed: int, warmup: int, tolerance: flo
   """A batch of `nworld` top-down grasps of the box with the fingers pressed on it (current device)."""
   sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
   batch = warp_backend._Batch(wgm, bench.grasp_poses(nworld, np.random.default_rng(seed)), sizes,
-                              tolerance=tolerance, iterations=iterations)
-  batch.m.opt.graph_conditional = conditional
+                              tolerance=tolerance, iterations=iterations, graph_conditional=conditional)
   qpos = batch.d.qpos.numpy()
   qpos[:, wgm.grasp.hand.finger_qpos] = bench.PRISM[1] / 2 + bench.START_GAP
   batch.d.qpos.assign(qpos)
@@ -156,6 +155,8 @@ def main() -> None:
   args = parser.parse_args()
   if min(args.batches, args.nworld, args.steps, args.rounds, args.repeats) < 1 or args.rounds > args.steps:
     _fail("--batches, --nworld, --steps, --rounds and --repeats must be >= 1, --rounds at most --steps")
+  if not all(young > 0 for young in args.moduli):
+    _fail(f"--moduli must be > 0 Pa, got {args.moduli}")
   if not warp_backend.cuda_available():
     _fail("no CUDA device: this tool measures CUDA streams; run it on the GPU machine")
   rows = []

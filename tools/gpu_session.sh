@@ -34,6 +34,8 @@
 #                                            # turn, at once, in the host loop's pattern, and as one 150-world batch,
 #                                            # solve loops conditional and fixed (tools/bench_streams.py; STREAMS_ARGS
 #                                            # adds its options, e.g. "--moduli 2e4 2e5 2e6")
+#   bash tools/gpu_session.sh launches       # kernel launches per step of a 50-world batch on CUDA, eager, with the
+#                                            # loops' real iteration counts (tools/count_launches.py)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -53,7 +55,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|launches|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -114,6 +116,7 @@ for stage in "$@"; do
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;
+    launches) run launches 300 tools/count_launches.py --device cuda --nworld 50 --json "$OUT/launches.json" ;;
     checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \

@@ -150,8 +150,19 @@ def put_warp_model(model: mujoco.MjModel):
   return m
 
 
-def set_graph_conditional(m, graph_conditional: bool | None) -> None:
-  """Sets MuJoCo Warp's `opt.graph_conditional` on `m` (one batch's Model); None leaves its default."""
+def set_solver_options(
+  m, *, iterations: int | None, tolerance: float | None, graph_conditional: bool | None = None,
+) -> None:
+  """Sets the constraint and M+K solves' iteration cap, their tolerance and MuJoCo Warp's
+  `opt.graph_conditional` on `m` (one batch's Model); None leaves each as the model has it."""
+  if iterations is not None:
+    if iterations < 1:
+      raise InputError(f"solver iterations must be >= 1, got {iterations}")
+    m.opt.iterations = int(iterations)
+  if tolerance is not None:
+    if not tolerance > 0:
+      raise InputError(f"solver tolerance must be > 0, got {tolerance}")
+    m.opt.tolerance.fill_(float(tolerance))
   if graph_conditional is not None:
     m.opt.graph_conditional = bool(graph_conditional)
 
@@ -850,15 +861,7 @@ class _Batch:
     self.wgm, self.sizes = wgm, sizes
     n = self.nworld = len(poses_mesh)
     self.m = put_warp_model(model)
-    if iterations is not None:
-      if iterations < 1:
-        raise InputError(f"solver iterations must be >= 1, got {iterations}")
-      self.m.opt.iterations = int(iterations)
-    if tolerance is not None:
-      if not tolerance > 0:
-        raise InputError(f"solver tolerance must be > 0, got {tolerance}")
-      self.m.opt.tolerance.fill_(float(tolerance))
-    set_graph_conditional(self.m, graph_conditional)
+    set_solver_options(self.m, iterations=iterations, tolerance=tolerance, graph_conditional=graph_conditional)
     warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = install_contact_filter(self.m, n)
     self.d = put_batch(model, wgm.settled, n, sizes)

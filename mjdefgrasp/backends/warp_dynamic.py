@@ -256,11 +256,7 @@ class _DirectionBatch:
     axis = np.tile(DIRECTIONS[directions], (len(forks), 1))
     cmodel = _conditions_model(warp_backend.with_solver(wgm.model, solver), gm, test)
     self.m = warp_backend.put_warp_model(cmodel)
-    if iterations is not None:
-      self.m.opt.iterations = int(iterations)
-    if tolerance is not None:
-      self.m.opt.tolerance.fill_(float(tolerance))
-    warp_backend.set_graph_conditional(self.m, graph_conditional)
+    warp_backend.set_solver_options(self.m, iterations=iterations, tolerance=tolerance, graph_conditional=graph_conditional)
     warp_passive.install_warp_passive(self.m, cmodel, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = warp_backend.install_contact_filter(self.m, n)
     # per-world finger locks: eq_data batched over worlds

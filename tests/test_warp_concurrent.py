@@ -68,8 +68,8 @@ def test_concurrent_batteries_match_each_battery_alone(units):
 
 
 def test_fixed_solve_loops_give_what_conditional_loops_give(units):
-  """graph_conditional=False (MuJoCo Warp's solve loops run to their caps, converged worlds idle:
-  what lets batches on separate streams overlap) changes the cost of a step, not its result."""
+  """graph_conditional=False (MuJoCo Warp's solve loops run to their caps, converged worlds idle
+  in them) changes the cost of a step, not its result."""
   unit = units[0]
   default, fixed = (
     warp_dynamic.run_battery_batch(unit, POSES[:2], PROTOCOL, graph_conditional=flag, **OPTIONS) for flag in (None, False)

@@ -137,14 +137,7 @@ def bench_object(bench, name: str, counts, folder: pathlib.Path, *, nworld: int,
   gm = wgm.grasp
   with wp.ScopedDevice(device):
     sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
-    batch = warp_backend._Batch(wgm, bench.grasp_poses(nworld, np.random.default_rng(nworld)), sizes)
-    qpos = batch.d.qpos.numpy()
-    qpos[:, gm.hand.finger_qpos] = bench.PRISM[1] / 2 + bench.START_GAP
-    batch.d.qpos.assign(qpos)
-    mjw.forward(batch.m, batch.d)
-    batch._sense()
-    batch._chunk(warmup)  # loads the kernels; brings the fingers into contact
-    wp.synchronize()
+    batch = bench.in_contact_batch(wgm, bench.grasp_poses(nworld, np.random.default_rng(nworld)), sizes, warmup=warmup)
     vert_start, nvert = int(wgm.model.flex_vertadr[gm.flex_id]), int(wgm.model.flex_vertnum[gm.flex_id])
     # no world may end while timed: every check then does its full work each step
     limit, grace, timestep = 1e6 * float(spread(gm.reference.nodes)), 1e6, float(wgm.model.opt.timestep)

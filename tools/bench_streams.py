@@ -41,8 +41,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tools")]
 
-import bench_warp as bench  # noqa: E402  (the boxes, poses and finger gap every GPU tool shares)
-import mujoco_warp as mjw  # noqa: E402
+import bench_warp as bench  # noqa: E402  (the boxes, poses and in-contact batch every GPU tool shares)
 import warp as wp  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
@@ -55,17 +54,10 @@ def _fail(message: str) -> None:
 
 
 def in_contact_batch(wgm, nworld: int, *, seed: int, warmup: int, tolerance: float, iterations: int, conditional: bool):
-  """A batch of `nworld` top-down grasps of the box with the fingers pressed on it (current device)."""
+  """bench_warp.in_contact_batch of `nworld` of its top-down grasps, refused if its buffers overflowed."""
   sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
-  batch = warp_backend._Batch(wgm, bench.grasp_poses(nworld, np.random.default_rng(seed)), sizes,
-                              tolerance=tolerance, iterations=iterations, graph_conditional=conditional)
-  qpos = batch.d.qpos.numpy()
-  qpos[:, wgm.grasp.hand.finger_qpos] = bench.PRISM[1] / 2 + bench.START_GAP
-  batch.d.qpos.assign(qpos)
-  mjw.forward(batch.m, batch.d)
-  batch._sense()
-  batch._chunk(warmup)  # loads every kernel; brings the fingers into contact
-  wp.synchronize()
+  batch = bench.in_contact_batch(wgm, bench.grasp_poses(nworld, np.random.default_rng(seed)), sizes, warmup=warmup,
+                                 tolerance=tolerance, iterations=iterations, graph_conditional=conditional)
   overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
   if overflow & warp_backend.BUFFER_OVERFLOWS:
     raise RuntimeError(f"buffer overflow {overflow} in the warm-up: this tool does not re-run")

@@ -87,6 +87,21 @@ def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
   return np.column_stack([x, np.zeros(n), z, np.tile(TOP_DOWN, (n, 1))])
 
 
+def in_contact_batch(wgm, poses: np.ndarray, sizes, *, warmup: int, **options):
+  """A pickup batch of `poses` (warp._Batch with `options`) whose fingers start START_GAP outside
+  the box's sides and are pressed on it by `warmup` steps, which also load every kernel (current
+  Warp device, synchronized)."""
+  batch = warp_backend._Batch(wgm, poses, sizes, **options)
+  qpos = batch.d.qpos.numpy()
+  qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
+  batch.d.qpos.assign(qpos)
+  mjw.forward(batch.m, batch.d)
+  batch._sense()
+  batch._chunk(warmup)
+  wp.synchronize()
+  return batch
+
+
 def tolerance_arg(text: str) -> float | None:
   """A --tolerance value: 'scene' (None: the scene's) or a number."""
   return None if text == "scene" else float(text)
@@ -163,14 +178,7 @@ def bench_warp_steps(
     for _ in range(warp_backend.MAX_RERUNS + 1):
       wp.synchronize()
       base = wp.get_mempool_used_mem_current(device) if device == "cuda" else 0
-      batch = warp_backend._Batch(wgm, poses, sizes, tolerance=tolerance, iterations=iterations, solver=solver)
-      qpos = batch.d.qpos.numpy()
-      qpos[:, wgm.grasp.hand.finger_qpos] = PRISM[1] / 2 + START_GAP
-      batch.d.qpos.assign(qpos)
-      mjw.forward(batch.m, batch.d)
-      batch._sense()
-      batch._chunk(warmup)  # loads every kernel; brings the fingers into contact
-      wp.synchronize()
+      batch = in_contact_batch(wgm, poses, sizes, warmup=warmup, tolerance=tolerance, iterations=iterations, solver=solver)
       stepped = warmup + steps  # every step the batch takes, for the share at the iteration cap
       overflow = int(np.bitwise_or.reduce(batch.d.overflow.numpy()))
       if overflow & warp_backend.BUFFER_OVERFLOWS:
@@ -242,8 +250,8 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   statuses = status_counts([r for results, _, _ in values for r in results])
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
   hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
-  loops = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
-  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once ({loops}, chunks of {chunk_steps} steps),"
+  loop_form = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
+  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once ({loop_form}, chunks of {chunk_steps} steps),"
         f" Warp solver tolerance {label}: {wall:.1f} s wall,"
         f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
         + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})" if hours is not None else ""))

@@ -36,6 +36,10 @@
 #                                            # adds its options, e.g. "--moduli 2e4 2e5 2e6")
 #   bash tools/gpu_session.sh launches       # kernel launches per step of a 50-world batch on CUDA, eager, with the
 #                                            # loops' real iteration counts (tools/count_launches.py)
+#   bash tools/gpu_session.sh copies         # K copies of the box scene in one model (a unit each), 50 worlds: step cost
+#                                            # against the units in turn and one model of K x 50 worlds, K = 1 2 4 8
+#                                            # (tools/bench_copies.py; COPIES_ARGS adds its options)
+#   bash tools/gpu_session.sh copiesmoduli   # the same with three copies at 2e4, 2e5 and 2e6 Pa
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -55,7 +59,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|launches|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|launches|copies|copiesmoduli|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -116,6 +120,8 @@ for stage in "$@"; do
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;
+    copies) run copies 300 tools/bench_copies.py --copies 1 2 4 8 ${COPIES_ARGS:-} --json "$OUT/copies.json" ;;
+    copiesmoduli) run copiesmoduli 300 tools/bench_copies.py --moduli 2e4 2e5 2e6 --copies 1 3 ${COPIES_ARGS:-} --json "$OUT/copiesmoduli.json" ;;
     launches) run launches 300 tools/count_launches.py --device cuda --nworld 50 --json "$OUT/launches.json" ;;
     checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams

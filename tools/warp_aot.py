@@ -49,6 +49,7 @@ from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
 def _load_tool(name: str):
   spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
   module = importlib.util.module_from_spec(spec)
+  sys.modules[name] = module  # a tool's dataclasses look their module up there
   spec.loader.exec_module(module)
   return module
 
@@ -92,6 +93,20 @@ def _exercise_plugin_bench() -> None:
     mjw.step(mw, dw)
 
 
+def _exercise_copies_bench() -> None:
+  """`tools/bench_copies.py`'s models of 2, 3, 4 and 8 copies of the 300-node box: MuJoCo Warp
+  specialises a few collision and solver kernels on the model, so each count loads its own."""
+  copies = _load_tool("bench_copies")
+  with tempfile.TemporaryDirectory() as tmp:
+    scene = copies.bench.box_scene(copies.bench.OBJECTS["box300"], pathlib.Path(tmp))
+    unit = copies.Unit(scene=scene, wgm=warp_backend.prepare(scene, ProtocolConfig()))
+    options = dict(tolerance=1e-4, iterations=100)
+    for count in (2, 3, 4, 8):
+      units = [unit] * count
+      states = copies.unit_states(units, 1, warmup=1, **options)
+      copies.CopiesBatch(copies.build_copies(units), states, **options).steps(1)
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--out", type=pathlib.Path, default=ROOT / ".warpaot")
@@ -103,6 +118,7 @@ def main() -> None:
   with wp.ScopedDevice("cpu"), tempfile.TemporaryDirectory() as tmp:
     _exercise_grasp_models(pathlib.Path(tmp))
     _exercise_plugin_bench()
+    _exercise_copies_bench()
   print(f"models exercised on the CPU device in {time.perf_counter() - started:.0f} s")
 
   cache = pathlib.Path(wp.config.kernel_cache_dir)

@@ -15,6 +15,11 @@ batch's own stream), and times
     batch's next launch after a read of its flags on its own stream (warp.read_on_stream), as
     run_concurrently interleaves its loops;
   * one batch of --batches × --nworld worlds (what a shared model would allow),
+  * with --loops N, the batches' own host loops (warp.pickup_batch_steps from the grasps' start,
+    its first chunk eager and then a captured graph per chunk, each chunk's flags read on the
+    loop's stream) for N chunks of --loop-chunk-steps: one after another, each loop alone on the
+    device's stream as `drive` runs it, against interleaved by warp.run_concurrently, a stream
+    each, as the batteries of one `evaluate` call run (fresh batches for every timing),
 
 each with MuJoCo Warp's solver loop as a CUDA conditional node (its default) and, with
 --unconditional too, as a fixed loop of the iteration cap (graph_conditional off). It prints wall
@@ -130,6 +135,49 @@ def measure(units: list, *, nworld: int, steps: int, rounds: int, repeats: int, 
   return seconds, samples
 
 
+def _first_chunks(loop, chunks: int):
+  """The first `chunks` turns of a host loop (it yields after launching each chunk), then closed."""
+  for _ in range(chunks):
+    try:
+      next(loop)
+    except StopIteration:
+      return
+    yield
+  loop.close()
+
+
+def measure_loops(units: list, *, nworld: int, chunks: int, chunk_steps: int, repeats: int, tolerance: float,
+                  iterations: int, device: str = "cuda") -> tuple[dict, dict]:
+  """Wall times [s] of the batches' pickup host loops for `chunks` chunks: in turn, and interleaved
+  by warp.run_concurrently (medians over `repeats` timings of each, in alternating order)."""
+  def loops():
+    return [
+      _first_chunks(warp_backend.pickup_batch_steps(
+        wgm, bench.grasp_poses(nworld, np.random.default_rng(k)), ProtocolConfig(), device=device,
+        chunk_steps=chunk_steps, tolerance=tolerance, iterations=iterations), chunks)
+      for k, wgm in enumerate(units)
+    ]
+
+  def in_turn():
+    for loop in loops():
+      warp_backend.run_concurrently([loop], device=device)
+
+  def interleaved():
+    warp_backend.run_concurrently(loops(), device=device)
+
+  forms = {"loops in turn": in_turn, "loops interleaved": interleaved}
+  names = list(forms)
+  samples = {name: [] for name in names}
+  for r in range(repeats):
+    for name in names[r % 2:] + names[: r % 2]:
+      wp.synchronize()
+      started = time.perf_counter()
+      forms[name]()
+      wp.synchronize()
+      samples[name].append(time.perf_counter() - started)
+  return {name: float(np.median(v)) for name, v in samples.items()}, samples
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--batches", type=int, default=3, help="batches side by side (default 3)")
@@ -143,8 +191,13 @@ def main() -> None:
   parser.add_argument("--tolerance", type=float, default=1e-4, help="Warp solver tolerance")
   parser.add_argument("--iterations", type=int, default=100, help="Warp solver iteration cap")
   parser.add_argument("--unconditional", action="store_true", help="also with graph_conditional off")
+  parser.add_argument("--loops", type=int, default=0, metavar="N",
+                      help="also time the batches' pickup host loops for N chunks, in turn and interleaved (default 0: not)")
+  parser.add_argument("--loop-chunk-steps", type=int, default=50, help="steps per chunk of --loops (default 50, the battery's)")
   parser.add_argument("--json", type=pathlib.Path, help="write the figures here")
   args = parser.parse_args()
+  if args.loops < 0 or args.loop_chunk_steps <= 0 or args.loop_chunk_steps % warp_backend.CHECK_EVERY:
+    _fail(f"--loops must be >= 0 and --loop-chunk-steps a positive multiple of {warp_backend.CHECK_EVERY}")
   if min(args.batches, args.nworld, args.steps, args.rounds, args.repeats) < 1 or args.rounds > args.steps:
     _fail("--batches, --nworld, --steps, --rounds and --repeats must be >= 1, --rounds at most --steps")
   if not all(young > 0 for young in args.moduli):
@@ -173,6 +226,16 @@ def main() -> None:
               else f"  {label:32s} {value:8.3f} s   throughput {reference / value:5.2f} x the batches in turn{timings}")
       rows.append(dict(conditional=conditional, batches=args.batches, moduli=args.moduli, nworld=args.nworld, steps=args.steps,
                        tolerance=args.tolerance, iterations=args.iterations, seconds=seconds, samples=samples))
+    if args.loops:
+      seconds, samples = measure_loops(units, nworld=args.nworld, chunks=args.loops, chunk_steps=args.loop_chunk_steps,
+                                       repeats=args.repeats, tolerance=args.tolerance, iterations=args.iterations)
+      print(f"box300, the pickup host loops of {args.batches} batches of {args.nworld} worlds, {args.loops} chunks of"
+            f" {args.loop_chunk_steps} steps from the grasps' start (batch set-up included), conditional solve loops:")
+      for label, value in seconds.items():
+        print(f"  {label:32s} {value:8.3f} s   throughput {seconds['loops in turn'] / value:5.2f} x the loops in turn"
+              f" (timings {', '.join(f'{v:.3f}' for v in samples[label])})")
+      rows.append(dict(loops=args.loops, loop_chunk_steps=args.loop_chunk_steps, batches=args.batches, nworld=args.nworld,
+                       seconds=seconds, samples=samples))
   print(f"card: {wp.get_device('cuda').name}")
   if args.json:
     args.json.write_text(json.dumps(rows, indent=2))

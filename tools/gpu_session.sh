@@ -36,6 +36,8 @@
 #                                            # adds its options, e.g. "--moduli 2e4 2e5 2e6")
 #   bash tools/gpu_session.sh launches       # kernel launches per step of a 50-world batch on CUDA, eager, with the
 #                                            # loops' real iteration counts (tools/count_launches.py)
+#   bash tools/gpu_session.sh loops          # the pickup host loops of 3 x 50 worlds for $LOOPS_CHUNKS (10) chunks of 50
+#                                            # steps, in turn against interleaved by warp.run_concurrently (bench_streams --loops)
 #   bash tools/gpu_session.sh copies         # K copies of the box scene in one model (a unit each), 50 worlds: step cost
 #                                            # against the units in turn and one model of K x 50 worlds, K = 1 2 4 8
 #                                            # (tools/bench_copies.py; COPIES_ARGS adds its options)
@@ -59,7 +61,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|launches|copies|copiesmoduli|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -120,6 +122,7 @@ for stage in "$@"; do
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;
+    loops) run loops 300 tools/bench_streams.py --steps 10 --rounds 1 --repeats 2 --loops ${LOOPS_CHUNKS:-10} --json "$OUT/loops.json" ;;
     copies) run copies 300 tools/bench_copies.py --copies 1 2 4 8 ${COPIES_ARGS:-} --json "$OUT/copies.json" ;;
     copiesmoduli) run copiesmoduli 300 tools/bench_copies.py --moduli 2e4 2e5 2e6 --copies 1 3 ${COPIES_ARGS:-} --json "$OUT/copiesmoduli.json" ;;
     launches) run launches 300 tools/count_launches.py --device cuda --nworld 50 --json "$OUT/launches.json" ;;

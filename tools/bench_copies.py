@@ -57,8 +57,8 @@ from mjdefgrasp.scene.load import load_spec  # noqa: E402
 
 # Copies this far apart along x [m] never touch: the box is 0.10 m long, the platform 0.24 m.
 SPACING = 1.0
-# Per-world rows of a batch that a copy takes from its unit's batch: (Data field, model count).
-DOF_ROWS = {"qpos": "nq", "qvel": "nv", "qacc_warmstart": "nv", "ctrl": "nu", "act": "na"}
+# Per-world rows of a batch that a copy takes from its unit's batch (Data fields).
+DOF_ROWS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act")
 
 
 def _fail(message: str) -> None:
@@ -140,6 +140,12 @@ class States:
 
   def worlds(self, sel) -> States:
     return States(rows={k: v[sel] for k, v in self.rows.items()}, eq_active=self.eq_active[sel], time=self.time[sel])
+
+  @staticmethod
+  def joined(parts: list[States]) -> States:
+    """The worlds of `parts` one after another, as one batch."""
+    return States(rows={n: np.concatenate([s.rows[n] for s in parts]) for n in DOF_ROWS},
+                  eq_active=np.concatenate([s.eq_active for s in parts]), time=np.concatenate([s.time for s in parts]))
 
 
 class CopiesBatch:
@@ -259,11 +265,8 @@ def measure(units: list, states: list[States], *, copies: list[int], steps: int,
     if k > 1:
       forms[f"{k} copies"] = (CopiesBatch(build_copies(units[:k]), states[:k], tolerance=tolerance, iterations=iterations), k)
       if shared:
-        big = [States(rows={n: np.concatenate([s.rows[n] for s in states[:k]]) for n in DOF_ROWS},
-                      eq_active=np.concatenate([s.eq_active for s in states[:k]]),
-                      time=np.concatenate([s.time for s in states[:k]]))]
-        forms[f"one model, {k} x worlds"] = (CopiesBatch(build_copies(units[:1]), big, tolerance=tolerance,
-                                                         iterations=iterations), k)
+        forms[f"one model, {k} x worlds"] = (CopiesBatch(build_copies(units[:1]), [States.joined(states[:k])],
+                                                         tolerance=tolerance, iterations=iterations), k)
   cuda = wp.get_device().is_cuda
   graphs = {label: _graph(batch, steps) if cuda else None for label, (batch, _) in forms.items()}
   for label, (batch, _) in forms.items():  # every graph once before timing (loading, first-launch costs)

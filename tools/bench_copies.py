@@ -8,7 +8,7 @@ a metre apart so they never touch: a world then steps K units with the same chai
 launches as one. This tool measures what that gives before any backend is built on it.
 
 For the 312-node box of tools/bench_warp.py with the hand, fingers pressed on it, it builds each
-unit's in-contact pickup batch (bench_warp.in_contact_batch, --nworld grasps per copy), copies
+unit's in-contact pickup batch (bench_streams.in_contact_batch, --nworld grasps per copy), copies
 their states into models of K = --copies copies (MjSpec.attach of each unit's scene), and times
 CUDA graphs of --steps `mjw.step` calls (controls held: the step's cost, not the controllers') of
 
@@ -42,23 +42,19 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tools")]
 
-import bench_warp as bench  # noqa: E402  (the boxes, poses and in-contact batch every GPU tool shares)
+import bench_streams  # noqa: E402  (its in-contact batch, refused on a buffer overflow)
+import bench_warp as bench  # noqa: E402  (the boxes and poses every GPU tool shares)
 import mujoco  # noqa: E402
 import warp as wp  # noqa: E402
 
 import mujoco_warp as mjw  # noqa: E402
-from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.elasticity import warp_passive  # noqa: E402
-from mjdefgrasp.hand.attach import attach_hand  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import FLEX_NAME  # noqa: E402
-from mjdefgrasp.scene.load import load_spec  # noqa: E402
 
 # Copies this far apart along x [m] never touch: the box is 0.10 m long, the platform 0.24 m.
 SPACING = 1.0
-# Per-world rows of a batch that a copy takes from its unit's batch (Data fields).
-DOF_ROWS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act")
 
 
 def _fail(message: str) -> None:
@@ -85,22 +81,13 @@ class Copies:
 
   model: mujoco.MjModel
   units: list  # the Unit of each copy
-  unit_counts: dict  # nq, nv, nu, na, neq of one unit
   shifts: list  # x of each copy's place [m]
-
-
-def _unit_spec(unit: Unit) -> mujoco.MjSpec:
-  """The scene that warp_backend.prepare compiles for the unit: hand attached, C plugin stripped."""
-  spec = load_spec(unit.scene)
-  attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
-  warp_passive.strip_for_warp(spec)
-  return spec
 
 
 def build_copies(units: list, *, first_place: int = 0) -> Copies:
   """Copy k stands at x = (first_place + k) · SPACING. Copy 0's spec is the parent (its options,
   sizes and visual hold for all); copy k > 0 is attached with prefix copy{k}/."""
-  parent = _unit_spec(units[0])
+  parent = warp_backend.warp_spec(units[0].scene)
   for body in parent.worldbody.bodies:
     body.pos = body.pos + np.array([first_place * SPACING, 0.0, 0.0])
   with warnings.catch_warnings():
@@ -108,7 +95,7 @@ def build_copies(units: list, *, first_place: int = 0) -> Copies:
     warnings.simplefilter("ignore", UserWarning)
     for k, unit in enumerate(units[1:], start=1):
       frame = parent.worldbody.add_frame(pos=[(first_place + k) * SPACING, 0.0, 0.0])
-      parent.attach(_unit_spec(unit), frame=frame, prefix=copy_prefix(k))
+      parent.attach(warp_backend.warp_spec(unit.scene), frame=frame, prefix=copy_prefix(k))
   model = parent.compile()
   one = units[0].wgm.model
   counts = {name: int(getattr(one, name)) for name in ("nq", "nv", "nu", "na", "neq")}
@@ -122,7 +109,7 @@ def build_copies(units: list, *, first_place: int = 0) -> Copies:
       if model.jnt_qposadr[jk] != one.jnt_qposadr[j] + k * counts["nq"] or model.jnt_dofadr[jk] != one.jnt_dofadr[j] + k * counts["nv"]:
         raise RuntimeError(f"joint {copy_prefix(k) + name} is not at its unit's address shifted by copy {k}")
   shifts = [(first_place + k) * SPACING for k in range(len(units))]
-  return Copies(model=model, units=list(units), unit_counts=counts, shifts=shifts)
+  return Copies(model=model, units=list(units), shifts=shifts)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -135,7 +122,7 @@ class States:
 
   @staticmethod
   def read(d) -> States:
-    rows = {name: getattr(d, name).numpy().copy() for name in DOF_ROWS}
+    rows = {name: getattr(d, name).numpy().copy() for name in warp_backend.STATE_ROWS}
     return States(rows=rows, eq_active=d.eq_active.numpy().copy(), time=d.time.numpy().copy())
 
   def worlds(self, sel) -> States:
@@ -144,7 +131,7 @@ class States:
   @staticmethod
   def joined(parts: list[States]) -> States:
     """The worlds of `parts` one after another, as one batch."""
-    return States(rows={n: np.concatenate([s.rows[n] for s in parts]) for n in DOF_ROWS},
+    return States(rows={n: np.concatenate([s.rows[n] for s in parts]) for n in warp_backend.STATE_ROWS},
                   eq_active=np.concatenate([s.eq_active for s in parts]), time=np.concatenate([s.time for s in parts]))
 
 
@@ -154,18 +141,17 @@ class CopiesBatch:
   def __init__(self, copies: Copies, states: list[States], *, tolerance: float, iterations: int):
     model, units = copies.model, copies.units
     nworld = len(states[0].time)
-    self.nworld, self.ncopies = nworld, len(units)
     self.m = warp_backend.put_warp_model(model)
     warp_backend.set_solver_options(self.m, iterations=iterations, tolerance=tolerance)
     for k, unit in enumerate(units):
       warp_passive.install_warp_passive(self.m, model, unit.wgm.grasp.material, flex_name=copy_prefix(k) + FLEX_NAME)
-    self.degenerate = warp_backend.install_contact_filter(self.m, nworld)
+    warp_backend.install_contact_filter(self.m, nworld)
     one = warp_backend.buffer_sizes(units[0].wgm.model, settled_contacts=max(u.wgm.settled_contacts for u in units))
     k = len(units)
-    self.sizes = warp_backend.BufferSizes(nconmax=k * one.nconmax, nccdmax=k * one.nccdmax, njmax=k * one.njmax)
-    self.d = warp_backend.put_batch(model, mujoco.MjData(model), nworld, self.sizes)
+    sizes = warp_backend.BufferSizes(nconmax=k * one.nconmax, nccdmax=k * one.nccdmax, njmax=k * one.njmax)
+    self.d = warp_backend.put_batch(model, mujoco.MjData(model), nworld, sizes)
     free = units[0].wgm.grasp.hand.free_qpos
-    for name in DOF_ROWS:
+    for name in warp_backend.STATE_ROWS:
       parts = [s.rows[name].copy() for s in states]
       if name == "qpos":
         for c, part in enumerate(parts):
@@ -202,12 +188,8 @@ def unit_states(units: list, nworld: int, *, warmup: int, tolerance: float, iter
     by_model.setdefault(id(unit), []).append(k)
   out: list[States | None] = [None] * len(units)
   for seed, copies in enumerate(by_model.values()):
-    wgm = units[copies[0]].wgm
-    sizes = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
-    poses = bench.grasp_poses(nworld * len(copies), np.random.default_rng(seed))
-    batch = bench.in_contact_batch(wgm, poses, sizes, warmup=warmup, tolerance=tolerance, iterations=iterations)
-    if int(np.bitwise_or.reduce(batch.d.overflow.numpy())) & warp_backend.BUFFER_OVERFLOWS:
-      raise RuntimeError("buffer overflow in the warm-up: this tool does not re-run")
+    batch = bench_streams.in_contact_batch(units[copies[0]].wgm, nworld * len(copies), seed=seed, warmup=warmup,
+                                           tolerance=tolerance, iterations=iterations, conditional=True)
     states = States.read(batch.d)
     for j, k in enumerate(copies):
       out[k] = states.worlds(slice(j * nworld, (j + 1) * nworld))

@@ -301,6 +301,15 @@ class WarpGraspModel:
   settled_contacts: int
 
 
+def warp_spec(scene: Scene) -> mujoco.MjSpec:
+  """The scene as MuJoCo Warp runs it: the hand attached at its parked pose, the C plugin stripped
+  (the co-rotational force comes from warp_passive's kernel instead)."""
+  spec = load_spec(scene)
+  attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
+  warp_passive.strip_for_warp(spec)
+  return spec
+
+
 def prepare(scene: Scene, protocol: ProtocolConfig, *, grasp_model: mujoco_c.GraspModel | None = None) -> WarpGraspModel:
   """Settles the object on MuJoCo C (shared by all grasps) and compiles the Warp model.
 
@@ -308,10 +317,7 @@ def prepare(scene: Scene, protocol: ProtocolConfig, *, grasp_model: mujoco_c.Gra
   """
   require_deformable(scene.material)
   gm = grasp_model if grasp_model is not None else mujoco_c.prepare(scene, protocol)
-  spec = load_spec(scene)
-  attach_hand(spec, pose_world=mujoco_c._PARKED_POSE, prefix="hand/")
-  warp_passive.strip_for_warp(spec)
-  model = spec.compile()
+  model = warp_spec(scene).compile()
   if model.nq != gm.model.nq or model.nv != gm.model.nv or model.nu != gm.model.nu:
     raise SimulationError("stripping the C plugin changed the model's dimensions")
   c_data = mujoco.MjData(gm.model)

@@ -277,8 +277,8 @@ def main() -> None:
   parser.add_argument("--steps", type=int, default=50, help="steps in each timed graph")
   parser.add_argument("--repeats", type=int, default=3, help="timings of each form, in rotated orders (median kept)")
   parser.add_argument("--warmup", type=int, default=20, help="steps before timing (fingers into contact)")
-  # Over tens of steps two runs of a grasp in contact part anyway (a contact more or less, seen
-  # under a 1 m move alone), so the check looks at the first steps.
+  # Over 20 steps on the GPU two runs of a grasp in contact parted as far under a 1 m move alone as
+  # under a shared world, so the check looks at the first steps.
   parser.add_argument("--check-steps", type=int, default=2, help="steps of the physics check (default 2; 0: none)")
   parser.add_argument("--tolerance", type=float, default=1e-4, help="Warp solver tolerance")
   parser.add_argument("--iterations", type=int, default=100, help="Warp solver iteration cap")

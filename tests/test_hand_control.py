@@ -224,3 +224,31 @@ def test_tracks_angular_jerk_ramp_to_1000():
   # With the box gripped: until it slips out (the test's failure event, about 0.2 s here).
   p, r, _ = _track(TRAJECTORIES["angular"], box=True, duration=0.45)
   assert p < POSITION_BOUND and r < ANGLE_BOUND
+
+
+def _hold_errors(gains: control.HandGains, timestep: float, steps: int = 200) -> np.ndarray:
+  """Position errors [m] per step of the free hand started 1 mm off a held pose."""
+  model, data, ids = _hand(box=False)
+  model.opt.timestep = timestep
+  data.qpos[ids.free_qpos] += 1e-3
+  errors = []
+  for _ in range(steps):
+    control.apply_hand_control(model, data, ids, target.hold(POSE), gains)
+    mujoco.mj_step(model, data)
+    pose, _ = control.hand_state(model, data, ids)
+    errors.append(control.tracking_error(pose, target.hold(POSE))[0][0])
+  return np.array(errors)
+
+
+def test_gains_for_a_longer_step_keep_the_explicit_loop_stable():
+  assert control.HandGains.for_timestep(1e-3) == control.HandGains()
+  assert control.HandGains.for_timestep(5e-4) == control.HandGains()
+  slower = control.HandGains.for_timestep(2e-3)
+  assert slower.linear_frequency == slower.angular_frequency == pytest.approx(250.0)
+  # At 2 ms the defaults' ω·h = 1 blows the 1 mm offset up (MuJoCo then resets the state);
+  # the lowered gains pull it in.
+  assert _hold_errors(control.HandGains(), 2e-3).max() > 0.01
+  settled = _hold_errors(slower, 2e-3)
+  assert settled.max() <= 1.001e-3 and settled[-1] < 1e-9
+  with pytest.raises(InputError):
+    control.HandGains.for_timestep(0.0)

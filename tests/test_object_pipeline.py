@@ -111,6 +111,21 @@ def test_scene_file_round_trip(tmp_path):
   assert model.body_mass[model.flex_vertbodyid].sum() == pytest.approx(900 * share.sum(), rel=1e-8)
 
 
+def test_scene_at_another_timestep_keeps_its_contacts_two_steps_stiff(tmp_path):
+  from mjdefgrasp.errors import InputError
+  from mjdefgrasp.scene.build import SceneConfig
+
+  config = SceneConfig().with_timestep(2e-3)
+  assert config.contact_solref == pytest.approx((4e-3, 1.0))
+  assert SceneConfig().with_timestep(1e-3) == SceneConfig()
+  model = load_model(build_scene(load_object("prism"), Material(), config=config).write(tmp_path / "scene.xml"))
+  assert model.opt.timestep == pytest.approx(2e-3)
+  assert model.geom("platform").solref == pytest.approx([4e-3, 1.0])
+  assert model.flex_solref[0] == pytest.approx([4e-3, 1.0])
+  with pytest.raises(InputError, match="timestep"):
+    SceneConfig().with_timestep(-1e-3)
+
+
 def test_large_mesh_goes_to_gmsh_side_file(tmp_path):
   from mjdefgrasp.scene.build import SceneConfig
 

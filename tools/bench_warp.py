@@ -68,16 +68,16 @@ from mjdefgrasp.material import PAPER_MODULI, Material  # noqa: E402
 from mjdefgrasp.mesh import io  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
-from mjdefgrasp.scene.build import build_scene  # noqa: E402
+from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
 from mjdefgrasp.tetra.tetmesh import structured_box  # noqa: E402
 
 
-def box_scene(counts: tuple[int, int, int], folder: pathlib.Path, young: float = 2e5):
+def box_scene(counts: tuple[int, int, int], folder: pathlib.Path, young: float = 2e5, *, config: SceneConfig = SceneConfig()):
   mesh = structured_box(PRISM, counts)
   folder.mkdir(parents=True, exist_ok=True)
   path = folder / f"box_{mesh.num_nodes}.msh"
   io.save_tetmesh(mesh, path)
-  return build_scene(load_object(path), Material(young=young))
+  return build_scene(load_object(path), Material(young=young), config=config)
 
 
 def grasp_poses(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -114,6 +114,21 @@ def tolerance_label(tolerance: float | None) -> str:
 def iterations_arg(text: str) -> int | None:
   """An --iterations value: 'scene' (None: the scene's cap) or a count."""
   return None if text == "scene" else int(text)
+
+
+def timestep_arg(text: str) -> float | None:
+  """A --timestep value: 'scene' (None: the scene's, 1 ms) or a step [s] > 0."""
+  if text == "scene":
+    return None
+  step = float(text)
+  if not step > 0:
+    raise argparse.ArgumentTypeError(f"a timestep must be > 0 s, got {text}")
+  return step
+
+
+def scene_config(timestep: float | None) -> SceneConfig:
+  """The scene's settings, or the same at another step (its contact time constant scaled with it)."""
+  return SceneConfig() if timestep is None else SceneConfig().with_timestep(timestep)
 
 
 def solver_arg(text: str) -> str | None:
@@ -281,6 +296,9 @@ def main() -> None:
   parser.add_argument("--solver", type=solver_arg, nargs="+", default=[None],
                       help="Warp constraint solver(s) (cg, newton) of the step and battery runs, each with each tolerance"
                            " and cap; 'scene' = the scene's (default, CG)")
+  parser.add_argument("--timestep", type=timestep_arg, nargs="+", default=[None],
+                      help="simulation step(s) [s] of the scene, each object run at each (MuJoCo C rows too);"
+                           " the contact time constant scales with it (SceneConfig.with_timestep); 'scene' = 1 ms (default)")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
@@ -311,17 +329,17 @@ def main() -> None:
              versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={})
   print(f"device: {device_name}; CPU cores: {os.cpu_count()}")
   folder = pathlib.Path(tempfile.mkdtemp())
-  for name in args.objects:
+  for name, timestep in [(n, t) for n in args.objects for t in args.timestep]:
     counts = OBJECTS[name]
-    scene = box_scene(counts, folder)
+    scene = box_scene(counts, folder, config=scene_config(timestep))
     nodes = scene.object.tet.num_nodes
-    entry = dict(nodes=nodes, elements=scene.object.tet.num_elements)
+    entry = dict(nodes=nodes, elements=scene.object.tet.num_elements, timestep=scene_config(timestep).timestep)
     gm = mujoco_c.prepare(scene, ProtocolConfig())  # settled once, shared by both backends
     one, c_iterations = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=1)
     cores, _ = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=os.cpu_count() or 1)
     entry["c_steps_per_s_one_core"], entry["c_steps_per_s_all_cores"] = one, cores
     entry["c_mean_solver_iterations"] = c_iterations
-    print(f"\n{name}: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()};"
+    print(f"\n{name}, timestep {1e3 * entry['timestep']:g} ms: {nodes} nodes; MuJoCo C {one:.0f} steps/s on one core, {cores:.0f} on {os.cpu_count()};"
           f" solver iterations {c_iterations:.0f} per step")
     wgm = warp_backend.prepare(scene, ProtocolConfig(), grasp_model=gm)
     # The mempool's high-water mark cannot be reset, so a row's memory figure holds only while
@@ -434,7 +452,7 @@ def main() -> None:
                                graph_conditional=False if args.concurrent_unconditional else None,
                                chunk_steps=args.concurrent_chunk_steps)
         )
-    out["objects"][name] = entry
+    out["objects"][name if timestep is None else f"{name}@{timestep:g}s"] = entry
   if args.json:
     args.json.write_text(json.dumps(out, indent=2, default=float))
     print(f"\nwrote {args.json}")

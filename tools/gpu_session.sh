@@ -15,7 +15,8 @@
 #                                            # tolerance 1e-4, solver iteration caps $CAPS_ITERATIONS
 #                                            # (default "scene 200 100 50"; scene = 1,000; CAPS_LIMIT=S, default 300)
 #   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration caps $PARITY_CAPS ("100 200")
-#   (BATTERY_ITERATIONS=100 runs the battery at that cap, BATTERY_SOLVER=newton with that solver)
+#   (BATTERY_ITERATIONS=100 runs the battery at that cap, BATTERY_SOLVER=newton with that solver,
+#    BATTERY_TIMESTEPS="scene 0.002" at each step in turn; PARITY_TIMESTEPS the same for paritycap's Warp runs)
 #   bash tools/gpu_session.sh newton         # world-steps/s of the 300-node box, CG against Newton, tolerance 1e-4,
 #                                            # at $NEWTON_NWORLD worlds (default "64 512 2048")
 #   bash tools/gpu_session.sh paritynewton   # parity as above at tolerance 1e-4 with the Newton solver
@@ -76,14 +77,16 @@ run() {
   echo "[$stage] exit $rc after $((SECONDS - started)) s"
 }
 
-return_tables() {  # per grasp, for analysis on the other machine
-  for table in .parity/prism50/w_*/results.parquet; do
+return_tables() {  # per grasp, for analysis on the other machine (C's too, where it ran here)
+  for table in .parity/prism50/w_*/results.parquet .parity/prism50/c/results.parquet; do
     [ -f "$table" ] && cp "$table" "$OUT/parity_$(basename "$(dirname "$table")").parquet"
   done
+  [ -f .parity/prism50/grasps.npy ] && cp .parity/prism50/grasps.npy "$OUT/parity_grasps.npy"
 }
 
-# C's table alone (grasps.npy + c/results.parquet) is small enough to carry beside .dev2
-c_dir=(); [ -f .parity/prism50/c/results.parquet ] && c_dir=(--c-dir .parity/prism50 --c-table)
+# C's table alone (grasps.npy + c/results.parquet) is small enough to carry beside .dev2; without
+# it C runs here first, into the same folder
+c_dir=(--c-dir .parity/prism50); [ -f .parity/prism50/c/results.parquet ] && c_dir+=(--c-table)
 
 for stage in "$@"; do
   case "$stage" in
@@ -108,7 +111,7 @@ for stage in "$@"; do
       return_tables ;;
     paritycap)
       run paritycap 570 tools/parity_warp.py --grasps 50 --tests pickup "${c_dir[@]}" --warp-tolerance 1e-4 \
-        --warp-iterations ${PARITY_CAPS:-100 200} --json "$OUT/paritycap.json"
+        --warp-iterations ${PARITY_CAPS:-100 200} --warp-timestep ${PARITY_TIMESTEPS:-scene} --json "$OUT/paritycap.json"
       return_tables ;;
     newton) run newton "${NEWTON_LIMIT:-420}" tools/bench_warp.py --objects box300 --nworld ${NEWTON_NWORLD:-64 512 2048} --tolerance 1e-4 \
               --solver cg newton --steps 20 --warmup 10 --grasps 0 --c-seconds 1 --json "$OUT/newton.json" ;;
@@ -119,6 +122,7 @@ for stage in "$@"; do
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 \
+               --timestep ${BATTERY_TIMESTEPS:-scene} \
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;

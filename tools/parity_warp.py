@@ -9,8 +9,10 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
   PYTHONPATH=. python tools/parity_warp.py [--object prism] [--young 2e5] [--grasps 50]
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
+      [--timestep S]                        (both runs at this simulation step [s])
       [--warp-tolerance scene 1e-4]         (one Warp run per solver tolerance, each against C)
       [--warp-iterations scene 100]         (and per solver iteration cap)
+      [--warp-timestep scene 0.002]         (and per simulation step [s] of the Warp scene; C keeps the scene's)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
       [--c-dir DIR [--c-only | --c-table]]  (C run first, elsewhere: see below)
   python tools/parity_warp.py --compare C_TABLE WARP_TABLE   (two saved results.parquet, same grasps:
@@ -93,6 +95,16 @@ def _solver(text: str) -> str | None:
   return None if text == "scene" else text
 
 
+def _timestep(text: str) -> float | None:
+  """A --warp-timestep value: 'scene' (None: the scene's, as C runs) or a step [s] > 0."""
+  if text == "scene":
+    return None
+  step = float(text)
+  if not step > 0:
+    raise argparse.ArgumentTypeError(f"a timestep must be > 0 s, got {text}")
+  return step
+
+
 def _iterations(text: str) -> int | None:
   """A --warp-iterations value: 'scene' (None: the scene's cap) or a count."""
   return None if text == "scene" else int(text)
@@ -111,6 +123,8 @@ def main() -> None:
   parser.add_argument("--iterations", type=int, default=None,
                       help="solver iteration cap of both runs (default: the scene's; a low cap for CPU checks)")
   parser.add_argument("--hold-time", type=float, default=None, help="pickup hold [s] (default: the paper's)")
+  parser.add_argument("--timestep", type=_timestep, default=None,
+                      help="simulation step [s] of both runs, the contact time constant scaled with it (default: the scene's)")
   parser.add_argument("--c-dir", type=pathlib.Path, default=None,
                       help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
   parser.add_argument("--warp-tolerance", type=_tolerance, nargs="+", default=[None],
@@ -119,6 +133,10 @@ def main() -> None:
                       help="Warp solver iteration cap(s), one Warp run per (tolerance, cap); 'scene' = the scene's (default)")
   parser.add_argument("--warp-solver", type=_solver, nargs="+", default=[None],
                       help="Warp constraint solver(s) (cg, newton), one Warp run per (tolerance, cap, solver); 'scene' = the scene's (default)")
+  parser.add_argument("--warp-timestep", type=_timestep, nargs="+", default=[None],
+                      help="simulation step(s) [s] of the Warp scene, one Warp run per (tolerance, cap, solver, step),"
+                           " the contact time constant scaled with it (SceneConfig.with_timestep); C keeps the scene's."
+                           " 'scene' = the scene's (default)")
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
@@ -148,8 +166,10 @@ def main() -> None:
       save_grasps(grasp_candidates(obj, grasps=args.grasps, friction=Material().friction, seed=args.seed), grasp_file)
     grasps = grasp_file
   common = dict(young=args.young, grasps=grasps, tests=args.tests, seed=args.seed, progress=True)
-  if args.iterations is not None:
-    common["scene_config"] = SceneConfig(iterations=args.iterations)
+  if args.iterations is not None or args.timestep is not None:
+    common["scene_config"] = SceneConfig(iterations=SceneConfig().iterations if args.iterations is None else args.iterations)
+    if args.timestep is not None:
+      common["scene_config"] = common["scene_config"].with_timestep(args.timestep)
   if args.hold_time is not None:
     common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
   c_reused = args.c_table or (args.c_dir is not None and (folder / "c" / "results.parquet").exists())
@@ -174,19 +194,26 @@ def main() -> None:
   c_where = f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
   print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
   runs = []
-  settings = [(t, n, m) for t in args.warp_tolerance for n in args.warp_iterations for m in args.warp_solver]
-  for tolerance, cap, solver in settings:
+  settings = [(t, n, m, h) for t in args.warp_tolerance for n in args.warp_iterations for m in args.warp_solver
+              for h in args.warp_timestep]
+  for tolerance, cap, solver, timestep in settings:
     started = time.perf_counter()
     tol_text = "scene" if tolerance is None else f"{tolerance:g}"
-    label = tol_text + ("" if cap is None else f"_it{cap}") + ("" if solver is None else f"_{solver}")
+    label = (tol_text + ("" if cap is None else f"_it{cap}") + ("" if solver is None else f"_{solver}")
+             + ("" if timestep is None else f"_dt{timestep:g}"))
+    warp_common = dict(common)
+    if timestep is not None:
+      warp_common["scene_config"] = common.get("scene_config", SceneConfig()).with_timestep(timestep)
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
-                 warp_iterations=cap, warp_solver=solver, **common)
+                 warp_iterations=cap, warp_solver=solver, **warp_common)
     row = compare(c, w)
-    row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_wall_s=time.perf_counter() - started)
+    row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_timestep=timestep,
+               warp_wall_s=time.perf_counter() - started)
     runs.append(row)
     cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
     solver_text = "the scene's solver (CG)" if solver is None else f"solver {solver}"
-    print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}:"
+    step_text = "the scene's timestep" if timestep is None else f"timestep {1e3 * timestep:g} ms"
+    print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}, {step_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
     print_row(row)
     if args.json:  # after each run, so a run cut short keeps the ones before

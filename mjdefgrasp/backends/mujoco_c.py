@@ -239,7 +239,7 @@ class GraspRun:
     self.data.time = 0.0
     self.pose = np.asarray(pose_world, dtype=np.float64)
     self.hold_target = hold(self.pose[None])
-    self.gains = control.HandGains()
+    self.gains = control.HandGains.for_timestep(self.model.opt.timestep)
     self.squeeze = squeeze_law.initial_state(1)
     self.target_force = gm.target_force
     self.platform_target = 0.0
@@ -263,7 +263,7 @@ class GraspRun:
     mujoco.mj_setState(run.model, run.data, state, _STATE)
     run.pose = pose.copy()
     run.hold_target = hold(run.pose[None])
-    run.gains = control.HandGains()
+    run.gains = control.HandGains.for_timestep(run.model.opt.timestep)
     run.squeeze, run.target_force, run.platform_target, run.steps = squeeze, target_force, platform_target, steps
     run.saturated_steps = 0
     mujoco.mj_forward(run.model, run.data)
@@ -718,7 +718,7 @@ def run_direction(
 
   grace = gm.protocol.pickup.contact_loss_grace
   limit = gm.protocol.divergence.max_spread * float(spread(gm.reference.nodes))
-  gains = control.HandGains()
+  gains = control.HandGains.for_timestep(model.opt.timestep)
   lost_since = np.full(2, np.nan)
   loss_time = np.nan
   with _DynamicConditions(gm, gravity=test is DynamicTest.REORIENT):

@@ -758,7 +758,7 @@ class HandDrive:
   def __init__(self, model: mujoco.MjModel, gm: mujoco_c.GraspModel, nworld: int, pose_world: np.ndarray | None = None):
     ids = self.ids = gm.hand
     self.nworld, self.flex_id, self.platform_geom = nworld, gm.flex_id, gm.platform_geom
-    gains = control.HandGains()
+    gains = control.HandGains.for_timestep(float(model.opt.timestep))
     self.gains = (
       gains.linear_frequency**2, 2.0 * gains.damping_ratio * gains.linear_frequency,
       gains.angular_frequency**2, 2.0 * gains.damping_ratio * gains.angular_frequency,

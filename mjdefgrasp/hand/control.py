@@ -19,6 +19,10 @@ from mjdefgrasp.hand.attach import HandHandles, HandIds
 from mjdefgrasp.hand.target import HandTarget
 
 
+MAX_FREQUENCY_STEP = 0.5
+"""Largest ω·h [-] of the hand loops: the defaults' 500 rad/s at 1 ms steps."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class HandGains:
   """Closed-loop dynamics of the hand, the same on every axis (the controller decouples them).
@@ -42,6 +46,21 @@ class HandGains:
     for name in ("linear_frequency", "angular_frequency", "damping_ratio"):
       if not getattr(self, name) > 0:
         raise InputError(f"hand gain {name} must be > 0, got {getattr(self, name):g}")
+
+  @classmethod
+  def for_timestep(cls, timestep: float) -> HandGains:
+    """The default gains, lowered where a step [s] longer than 1 ms would put ω·h above 0.5.
+
+    The loop is explicit (the control is computed from the state at the start of the step), and
+    its critically damped velocity term alone turns unstable at ω·h = 1: a 2 ms scene at 500 rad/s
+    ran away (MuJoCo C, the prism's first grasps), at 250 rad/s it did not.
+    """
+    if not timestep > 0:
+      raise InputError(f"the timestep must be > 0 s, got {timestep:g}")
+    default = cls()
+    limit = MAX_FREQUENCY_STEP / timestep
+    return cls(linear_frequency=min(default.linear_frequency, limit), angular_frequency=min(default.angular_frequency, limit),
+               damping_ratio=default.damping_ratio)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

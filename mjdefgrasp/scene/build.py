@@ -9,6 +9,7 @@ import string
 import numpy as np
 
 from mjdefgrasp import _paths, elasticity
+from mjdefgrasp.errors import InputError
 from mjdefgrasp.material import ElasticModel, Material
 from mjdefgrasp.mesh import io
 from mjdefgrasp.mesh.source import ObjectGeometry
@@ -64,6 +65,18 @@ class SceneConfig:
   platform_damping_ratio: float = 1.0
   gmsh_min_nodes: int = 3000
   memory: str = "256M"
+
+  def with_timestep(self, timestep: float) -> SceneConfig:
+    """The same scene stepped at `timestep` [s], the contact time constant scaled with it.
+
+    The contacts are tuned at timeconst = 2 steps, the stiffest MuJoCo allows (it raises a smaller
+    timeconst to 2 steps), so the constant keeps its ratio to the step.
+    """
+    if not timestep > 0:
+      raise InputError(f"the timestep must be > 0 s, got {timestep:g}")
+    timeconst, dampratio = self.contact_solref
+    return dataclasses.replace(
+      self, timestep=float(timestep), contact_solref=(timeconst * timestep / self.timestep, dampratio))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -189,6 +189,14 @@ def test_console_script_exit_code_without_traceback(tmp_path):
   assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("value", ["0", "-0.002", "inf", "nan"])
+def test_bad_timestep_one_line_exit_2_and_nothing_written(tmp_path, capsys, value):
+  code, err = _run(capsys, ["eval", "prism", f"--timestep={value}", "--out", str(tmp_path / "out"), "--quiet"])
+  assert code == 2
+  assert len(err) == 1 and "timestep" in err[0], err
+  assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize(
   "option, value", [("warp-tolerance", "0"), ("warp-tolerance", "-1e-4"), ("warp-iterations", "0"), ("warp-iterations", "-3")]
 )

@@ -7,7 +7,8 @@
 #   bash tools/gpu_session.sh steps2000      # the same for the 2,000-node box, and 50 x 16 worlds' memory
 #   bash tools/gpu_session.sh parity         # 50 prism grasps, pickup, Warp (tolerances $PARITY_TOLERANCES,
 #                                            # default "1e-4 scene") vs MuJoCo C (C's table from .parity/prism50
-#                                            # when it came along, see below and tools/parity_warp.py)
+#                                            # when it came along, see below and tools/parity_warp.py; else C
+#                                            # runs here first, into that folder, and its table comes back too)
 #   BATTERY_GRASPS=50 BATTERY_TOLERANCE=1e-4 bash tools/gpu_session.sh battery  # four-test battery, box300
 #                                            # (BATTERY_LIMIT=S cuts it sooner: the batches that ended are printed;
 #                                            # STEPS2000_NWORLD="1 64" trims steps2000 the same way)

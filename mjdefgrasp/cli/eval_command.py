@@ -39,6 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     "--warp-solver", default=None,
     help="constraint solver on MuJoCo Warp, cg or newton (default: the scene's, as on MuJoCo C: cg below E = 1e8 Pa, newton from there on)",
   )
+  parser.add_argument(
+    "--timestep", type=float, default=None,
+    help="simulation step [s] on either backend, the contact time constant and hand gains following it"
+         " (default 0.001; README: Simulation settings has what 0.002 changes)",
+  )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")
   parser.add_argument("--seed", type=int, default=0, help="grasp-sampler seed (default 0)")
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
@@ -62,6 +67,7 @@ def run(args) -> int:
   from mjdefgrasp.api import ALL_TESTS, evaluate
   from mjdefgrasp.cli.main import _material_from_args
   from mjdefgrasp.protocol import presets
+  from mjdefgrasp.scene.build import SceneConfig
 
   moduli = _moduli(args.young)
   material = _material_from_args(args, moduli[0])
@@ -76,6 +82,7 @@ def run(args) -> int:
     tests = QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS)
   obj = args.object or DEFAULT_OBJECT
   protocol, dynamic = presets.battery(args.protocol)
+  scene_config = SceneConfig() if args.timestep is None else SceneConfig().with_timestep(args.timestep)
   table = evaluate(
     obj,
     young=moduli,
@@ -89,6 +96,7 @@ def run(args) -> int:
     element_size=args.element_size,
     protocol=protocol,
     dynamic=dynamic,
+    scene_config=scene_config,
     backend=args.backend,
     device=args.device,
     warp_tolerance=args.warp_tolerance,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 import string
 
@@ -72,8 +73,8 @@ class SceneConfig:
     The contacts are tuned at timeconst = 2 steps, the stiffest MuJoCo allows (it raises a smaller
     timeconst to 2 steps), so the constant keeps its ratio to the step.
     """
-    if not timestep > 0:
-      raise InputError(f"the timestep must be > 0 s, got {timestep:g}")
+    if not 0 < timestep < math.inf:
+      raise InputError(f"the timestep must be a finite step > 0 s, got {timestep:g}")
     timeconst, dampratio = self.contact_solref
     return dataclasses.replace(
       self, timestep=float(timestep), contact_solref=(timeconst * timestep / self.timestep, dampratio))

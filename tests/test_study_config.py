@@ -202,6 +202,35 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
     assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
 
 
+def test_timestep_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
+  base = study.load_config(_write(tmp_path))
+  config = study.load_config(_write(tmp_path, "timestep = 0.002\n" + SMALL))
+  assert config.timestep == 0.002
+  assert study.config_hash(config) != study.config_hash(base)
+  assert study.config_hash(dataclasses.replace(config, timestep=None)) == study.config_hash(base)
+  for bad, message in [("timestep = 0.0", "timestep must be a finite step > 0 s"), ("timestep = 'fast'", "timestep must be a step")]:
+    with pytest.raises(InputError, match=message):
+      study.load_config(_write(tmp_path, bad + "\n" + SMALL))
+
+  from mjdefgrasp import api
+
+  seen = {}
+
+  def evaluate_stub(source, *, out, **kwargs):
+    seen.update(kwargs)
+    raise RuntimeError("stop after the call")
+
+  monkeypatch.setattr(api, "evaluate", evaluate_stub)
+  layout = study.StudyLayout(tmp_path / "root")
+  for timestep, expected in [(0.002, (0.002, 0.004)), (None, None)]:
+    seen.clear()
+    task = study._task(dataclasses.replace(config, timestep=timestep), layout, study.units(config)[:1], jobs=1, progress=False)
+    with pytest.raises(RuntimeError, match="stop after the call"):
+      study.run_call(task)
+    scene = seen.get("scene_config")
+    assert (None if scene is None else (scene.timestep, scene.contact_solref[0])) == pytest.approx(expected)
+
+
 @pytest.mark.parametrize("units, grasps, cores", [(36, 50, 16), (4, 1, 2), (4, 2, 2), (3, 1, 16), (1, 1, 1), (10, 3, 64)])
 def test_parallelism_never_oversubscribes(units, grasps, cores):
   at_once, jobs = study.parallelism(units, grasps, cores)

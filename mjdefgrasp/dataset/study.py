@@ -51,6 +51,7 @@ from mjdefgrasp.material import Material
 from mjdefgrasp.protocol import presets
 from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.dynamic import DynamicConfig
+from mjdefgrasp.scene.build import SceneConfig
 from mjdefgrasp.scene.load import NODE_MASS_MODEL
 
 TABLE_DIR = "table"
@@ -111,6 +112,11 @@ class WarpSolverSettings:
     return {key: value for key, value in given.items() if value is not None}
 
 
+def scene_config(timestep: float | None) -> SceneConfig:
+  """The units' scene settings: the scene's, or the same at `timestep` [s]."""
+  return SceneConfig() if timestep is None else SceneConfig().with_timestep(timestep)
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ObjectSpec:
   """source: primitive name or mesh path; scale: mesh file units to metres."""
@@ -138,6 +144,8 @@ class StudyConfig:
     seed: grasp-sampler seed.
     backend: simulation engine.
     warp: the Warp backend's solver settings (backend = warp only).
+    timestep: simulation step [s] of every unit's scene on either backend (None: the scene's,
+      1 ms); the contact time constant and the hand gains follow it (SceneConfig.with_timestep).
     protocol: the grasp protocol, with any overrides applied.
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.
@@ -164,6 +172,7 @@ class StudyConfig:
   seed: int = 0
   backend: Backend = Backend.MUJOCO
   warp: WarpSolverSettings = WarpSolverSettings()
+  timestep: float | None = None
   protocol: ProtocolConfig = ProtocolConfig()
   dynamic: DynamicConfig = DynamicConfig()
   out: pathlib.Path = pathlib.Path("mjdefgrasp-study")
@@ -196,6 +205,8 @@ class StudyConfig:
       raise InputError(f"gpus must be at least 1, got {self.gpus}")
     if self.units_per_gpu < 1:
       raise InputError(f"units_per_gpu must be at least 1, got {self.units_per_gpu}")
+    if self.timestep is not None:
+      scene_config(self.timestep)  # validates the step
     if self.moduli_per_call is not None and self.moduli_per_call < 1:
       raise InputError(f"moduli_per_call must be at least 1 (0: all of an object's moduli), got {self.moduli_per_call}")
 
@@ -233,8 +244,8 @@ def calls(config: StudyConfig, pending: list[Unit]) -> list[tuple[Unit, ...]]:
 # -- configuration --------------------------------------------------------------------------
 
 _TOP_KEYS = frozenset({
-  "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "warp", "protocol", "dynamic", "out", "jobs",
-  "gpus", "units_per_gpu", "moduli_per_call",
+  "objects", "moduli", "material", "grasps", "tests", "seed", "backend", "warp", "timestep", "protocol", "dynamic", "out",
+  "jobs", "gpus", "units_per_gpu", "moduli_per_call",
 })
 
 
@@ -352,6 +363,9 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
   dynamic = _replace(dynamic_base, _table(data, "dynamic", "dynamic-test settings (fork_delay, linear, ...)", source=source),
                      where="dynamic.", source=source)
   out = pathlib.Path(str(data.get("out", "mjdefgrasp-study")))
+  timestep = data.get("timestep")
+  if timestep is not None and (not isinstance(timestep, (int, float)) or isinstance(timestep, bool)):
+    raise InputError(f"{source}: timestep must be a step in seconds, got {timestep!r}")
 
   def count(key: str, default: int | None, *, zero_is_default: bool = False, minimum: int | None = None) -> int | None:
     value = data.get(key)
@@ -371,6 +385,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     seed=count("seed", 0, minimum=0),
     backend=backend,
     warp=warp,
+    timestep=None if timestep is None else float(timestep),
     protocol=protocol,
     dynamic=dynamic,
     out=out if out.is_absolute() else base / out,
@@ -466,6 +481,8 @@ def config_hash(config: StudyConfig) -> str:
     plain["warp_settings"] = warp_backend.hashed_settings()
     if config.warp.evaluate_options():  # only when given, so earlier studies' hashes still resume
       plain["warp"] = dataclasses.asdict(config.warp)
+  if config.timestep is not None:  # the same
+    plain["timestep"] = config.timestep
   return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
 
 
@@ -711,6 +728,7 @@ class CallTask:
   seed: int
   backend: Backend
   warp: WarpSolverSettings
+  timestep: float | None
   protocol: ProtocolConfig
   dynamic: DynamicConfig
   work_dir: str
@@ -753,6 +771,8 @@ def run_call(task: CallTask) -> list[UnitOutput]:
       kwargs.update(task.warp.evaluate_options(), device="cuda" if warp_backend.cuda_available() else "cpu")
     if "dynamic" in inspect.signature(evaluate).parameters:
       kwargs["dynamic"] = task.dynamic
+    if task.timestep is not None:
+      kwargs["scene_config"] = scene_config(task.timestep)
     obj = task.units[0].object
     table = evaluate(
       obj.source,
@@ -883,6 +903,7 @@ def _task(config: StudyConfig, layout: StudyLayout, call: tuple[Unit, ...], *, j
     seed=config.seed,
     backend=config.backend,
     warp=config.warp,
+    timestep=config.timestep,
     protocol=config.protocol,
     dynamic=config.dynamic,
     work_dir=str(layout.work_dir(call)),

@@ -212,7 +212,7 @@ def main() -> None:
     runs.append(row)
     cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
     solver_text = "the scene's solver (CG)" if solver is None else f"solver {solver}"
-    step_text = "the scene's timestep" if timestep is None else f"timestep {1e3 * timestep:g} ms"
+    step_text = f"timestep {1e3 * warp_common.get('scene_config', SceneConfig()).timestep:g} ms"
     print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}, {step_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
     print_row(row)

@@ -183,6 +183,13 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
   c_hash = study.config_hash(dataclasses.replace(base, backend=study.Backend.MUJOCO))
   assert study.config_hash(dataclasses.replace(config, backend=study.Backend.MUJOCO)) == c_hash
 
+  for backend, expected in [(study.Backend.WARP, {"warp_tolerance": 1e-4, "warp_iterations": 100}), (study.Backend.MUJOCO, {})]:
+    seen = _evaluate_kwargs(dataclasses.replace(config, backend=backend), tmp_path, monkeypatch)
+    assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
+
+
+def _evaluate_kwargs(config: study.StudyConfig, tmp_path: pathlib.Path, monkeypatch) -> dict:
+  """The keyword arguments of the `evaluate` call that the study's first unit runs."""
   from mjdefgrasp import api
 
   seen = {}
@@ -192,14 +199,10 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
     raise RuntimeError("stop after the call")
 
   monkeypatch.setattr(api, "evaluate", evaluate_stub)
-  layout = study.StudyLayout(tmp_path / "root")
-  unit = study.units(config)[0]
-  for backend, expected in [(study.Backend.WARP, {"warp_tolerance": 1e-4, "warp_iterations": 100}), (study.Backend.MUJOCO, {})]:
-    seen.clear()
-    task = study._task(dataclasses.replace(config, backend=backend), layout, (unit,), jobs=1, progress=False)
-    with pytest.raises(RuntimeError, match="stop after the call"):
-      study.run_call(task)
-    assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
+  task = study._task(config, study.StudyLayout(tmp_path / "root"), study.units(config)[:1], jobs=1, progress=False)
+  with pytest.raises(RuntimeError, match="stop after the call"):
+    study.run_call(task)
+  return seen
 
 
 def test_timestep_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
@@ -212,22 +215,8 @@ def test_timestep_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=message):
       study.load_config(_write(tmp_path, bad + "\n" + SMALL))
 
-  from mjdefgrasp import api
-
-  seen = {}
-
-  def evaluate_stub(source, *, out, **kwargs):
-    seen.update(kwargs)
-    raise RuntimeError("stop after the call")
-
-  monkeypatch.setattr(api, "evaluate", evaluate_stub)
-  layout = study.StudyLayout(tmp_path / "root")
   for timestep, expected in [(0.002, (0.002, 0.004)), (None, None)]:
-    seen.clear()
-    task = study._task(dataclasses.replace(config, timestep=timestep), layout, study.units(config)[:1], jobs=1, progress=False)
-    with pytest.raises(RuntimeError, match="stop after the call"):
-      study.run_call(task)
-    scene = seen.get("scene_config")
+    scene = _evaluate_kwargs(dataclasses.replace(config, timestep=timestep), tmp_path, monkeypatch).get("scene_config")
     assert (None if scene is None else (scene.timestep, scene.contact_solref[0])) == pytest.approx(expected)
 
 

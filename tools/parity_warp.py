@@ -51,6 +51,7 @@ from mjdefgrasp.tetra.mesher import TetraConfig  # noqa: E402
 from mjdefgrasp.dataset import schema  # noqa: E402
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import SceneConfig  # noqa: E402
+from bench_warp import timestep_arg  # noqa: E402  (bench_warp's --timestep values)
 
 GOAL_SAME_SUCCESS = 0.95
 GOAL_MEDIAN_RELATIVE = 0.10
@@ -95,16 +96,6 @@ def _solver(text: str) -> str | None:
   return None if text == "scene" else text
 
 
-def _timestep(text: str) -> float | None:
-  """A --warp-timestep value: 'scene' (None: the scene's, as C runs) or a step [s] > 0."""
-  if text == "scene":
-    return None
-  step = float(text)
-  if not step > 0:
-    raise argparse.ArgumentTypeError(f"a timestep must be > 0 s, got {text}")
-  return step
-
-
 def _iterations(text: str) -> int | None:
   """A --warp-iterations value: 'scene' (None: the scene's cap) or a count."""
   return None if text == "scene" else int(text)
@@ -123,7 +114,7 @@ def main() -> None:
   parser.add_argument("--iterations", type=int, default=None,
                       help="solver iteration cap of both runs (default: the scene's; a low cap for CPU checks)")
   parser.add_argument("--hold-time", type=float, default=None, help="pickup hold [s] (default: the paper's)")
-  parser.add_argument("--timestep", type=_timestep, default=None,
+  parser.add_argument("--timestep", type=timestep_arg, default=None,
                       help="simulation step [s] of both runs, the contact time constant scaled with it (default: the scene's)")
   parser.add_argument("--c-dir", type=pathlib.Path, default=None,
                       help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
@@ -133,7 +124,7 @@ def main() -> None:
                       help="Warp solver iteration cap(s), one Warp run per (tolerance, cap); 'scene' = the scene's (default)")
   parser.add_argument("--warp-solver", type=_solver, nargs="+", default=[None],
                       help="Warp constraint solver(s) (cg, newton), one Warp run per (tolerance, cap, solver); 'scene' = the scene's (default)")
-  parser.add_argument("--warp-timestep", type=_timestep, nargs="+", default=[None],
+  parser.add_argument("--warp-timestep", type=timestep_arg, nargs="+", default=[None],
                       help="simulation step(s) [s] of the Warp scene, one Warp run per (tolerance, cap, solver, step),"
                            " the contact time constant scaled with it (SceneConfig.with_timestep); C keeps the scene's."
                            " 'scene' = the scene's (default)")

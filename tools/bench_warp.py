@@ -121,8 +121,8 @@ def timestep_arg(text: str) -> float | None:
   if text == "scene":
     return None
   step = float(text)
-  if not step > 0:
-    raise argparse.ArgumentTypeError(f"a timestep must be > 0 s, got {text}")
+  if not 0 < step < float("inf"):
+    raise argparse.ArgumentTypeError(f"a timestep must be a finite step > 0 s, got {text}")
   return step
 
 

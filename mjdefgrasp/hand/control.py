@@ -31,7 +31,7 @@ class HandGains:
   angular_frequency: natural frequency of the orientation loop [rad/s].
   damping_ratio: of both loops [-].
 
-  Defaults: 500 rad/s keeps ω·h = 0.5 at h = 1 ms, inside the explicit limit (ω·h < 2 for ζ = 1),
+  Defaults: 500 rad/s keeps ω·h = 0.5 at h = 1 ms, inside the explicit limit (ω·h < 1 for ζ = 1),
   and makes the static error of an unmodelled load F on the ~1 kg hand F / (m ω²) = 0.04 mm per
   10 N. Measured (tools/hand_tracking.py): a 0.2 kg box gripped at 20 N stays within 0.2 mm /
   0.007 rad through the 50 m/s² and 1000 rad/s² ramps until it slips out; 800 rad/s was worse
@@ -52,8 +52,8 @@ class HandGains:
     """The default gains, lowered where a step [s] longer than 1 ms would put ω·h above 0.5.
 
     The loop is explicit (the control is computed from the state at the start of the step), and
-    its critically damped velocity term alone turns unstable at ω·h = 1: a 2 ms scene at 500 rad/s
-    ran away (MuJoCo C, the prism's first grasps), at 250 rad/s it did not.
+    its critically damped velocity term alone turns unstable at ω·h = 1: at 2 ms and 500 rad/s the
+    free hand's 1 mm offset blows up, at 250 rad/s it settles (tests/test_hand_control.py).
     """
     if not timestep > 0:
       raise InputError(f"the timestep must be > 0 s, got {timestep:g}")

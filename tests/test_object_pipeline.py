@@ -118,6 +118,7 @@ def test_scene_at_another_timestep_keeps_its_contacts_two_steps_stiff(tmp_path):
   config = SceneConfig().with_timestep(2e-3)
   assert config.contact_solref == pytest.approx((4e-3, 1.0))
   assert SceneConfig().with_timestep(1e-3) == SceneConfig()
+  assert config.with_timestep(None) is config
   model = load_model(build_scene(load_object("prism"), Material(), config=config).write(tmp_path / "scene.xml"))
   assert model.opt.timestep == pytest.approx(2e-3)
   assert model.geom("platform").solref == pytest.approx([4e-3, 1.0])

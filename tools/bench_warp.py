@@ -126,11 +126,6 @@ def timestep_arg(text: str) -> float | None:
   return step
 
 
-def scene_config(timestep: float | None) -> SceneConfig:
-  """The scene's settings, or the same at another step (its contact time constant scaled with it)."""
-  return SceneConfig() if timestep is None else SceneConfig().with_timestep(timestep)
-
-
 def solver_arg(text: str) -> str | None:
   """A --solver value: 'scene' (None: the scene's, CG) or a solver name."""
   return None if text == "scene" else warp_backend.SolverMethod(text).value
@@ -331,9 +326,10 @@ def main() -> None:
   folder = pathlib.Path(tempfile.mkdtemp())
   for name, timestep in [(n, t) for n in args.objects for t in args.timestep]:
     counts = OBJECTS[name]
-    scene = box_scene(counts, folder, config=scene_config(timestep))
+    config = SceneConfig().with_timestep(timestep)
+    scene = box_scene(counts, folder, config=config)
     nodes = scene.object.tet.num_nodes
-    entry = dict(nodes=nodes, elements=scene.object.tet.num_elements, timestep=scene_config(timestep).timestep)
+    entry = dict(nodes=nodes, elements=scene.object.tet.num_elements, timestep=config.timestep)
     gm = mujoco_c.prepare(scene, ProtocolConfig())  # settled once, shared by both backends
     one, c_iterations = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=1)
     cores, _ = bench_c(gm, seconds=args.c_seconds, warmup=args.c_warmup, processes=os.cpu_count() or 1)

@@ -157,10 +157,8 @@ def main() -> None:
       save_grasps(grasp_candidates(obj, grasps=args.grasps, friction=Material().friction, seed=args.seed), grasp_file)
     grasps = grasp_file
   common = dict(young=args.young, grasps=grasps, tests=args.tests, seed=args.seed, progress=True)
-  if args.iterations is not None or args.timestep is not None:
-    common["scene_config"] = SceneConfig(iterations=SceneConfig().iterations if args.iterations is None else args.iterations)
-    if args.timestep is not None:
-      common["scene_config"] = common["scene_config"].with_timestep(args.timestep)
+  scene = SceneConfig() if args.iterations is None else SceneConfig(iterations=args.iterations)
+  common["scene_config"] = scene.with_timestep(args.timestep)  # the default SceneConfig() hashes as evaluate's own
   if args.hold_time is not None:
     common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
   c_reused = args.c_table or (args.c_dir is not None and (folder / "c" / "results.parquet").exists())
@@ -171,7 +169,7 @@ def main() -> None:
     c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
   if args.c_tolerance is not None:
-    scene = dataclasses.replace(common.get("scene_config", SceneConfig()), tolerance=args.c_tolerance)
+    scene = dataclasses.replace(common["scene_config"], tolerance=args.c_tolerance)
     looser = evaluate(args.object, out=folder / f"c_tol{args.c_tolerance:g}", backend="mujoco", jobs=args.jobs,
                       **{**common, "scene_config": scene})
     row = compare(c, looser)
@@ -192,9 +190,7 @@ def main() -> None:
     tol_text = "scene" if tolerance is None else f"{tolerance:g}"
     label = (tol_text + ("" if cap is None else f"_it{cap}") + ("" if solver is None else f"_{solver}")
              + ("" if timestep is None else f"_dt{timestep:g}"))
-    warp_common = dict(common)
-    if timestep is not None:
-      warp_common["scene_config"] = common.get("scene_config", SceneConfig()).with_timestep(timestep)
+    warp_common = {**common, "scene_config": common["scene_config"].with_timestep(timestep)}
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
                  warp_iterations=cap, warp_solver=solver, **warp_common)
     row = compare(c, w)
@@ -203,7 +199,7 @@ def main() -> None:
     runs.append(row)
     cap_text = "the scene's iteration cap" if cap is None else f"iteration cap {cap}"
     solver_text = "the scene's solver (CG)" if solver is None else f"solver {solver}"
-    step_text = f"timestep {1e3 * warp_common.get('scene_config', SceneConfig()).timestep:g} ms"
+    step_text = f"timestep {1e3 * warp_common['scene_config'].timestep:g} ms"
     print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}, {step_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
     print_row(row)

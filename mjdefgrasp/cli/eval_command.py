@@ -82,7 +82,7 @@ def run(args) -> int:
     tests = QUICK_TESTS if args.object is None else ",".join(t.value for t in ALL_TESTS)
   obj = args.object or DEFAULT_OBJECT
   protocol, dynamic = presets.battery(args.protocol)
-  scene_config = SceneConfig() if args.timestep is None else SceneConfig().with_timestep(args.timestep)
+  scene_config = SceneConfig().with_timestep(args.timestep)
   table = evaluate(
     obj,
     young=moduli,

@@ -112,11 +112,6 @@ class WarpSolverSettings:
     return {key: value for key, value in given.items() if value is not None}
 
 
-def scene_config(timestep: float | None) -> SceneConfig:
-  """The units' scene settings: the scene's, or the same at `timestep` [s]."""
-  return SceneConfig() if timestep is None else SceneConfig().with_timestep(timestep)
-
-
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ObjectSpec:
   """source: primitive name or mesh path; scale: mesh file units to metres."""
@@ -205,8 +200,7 @@ class StudyConfig:
       raise InputError(f"gpus must be at least 1, got {self.gpus}")
     if self.units_per_gpu < 1:
       raise InputError(f"units_per_gpu must be at least 1, got {self.units_per_gpu}")
-    if self.timestep is not None:
-      scene_config(self.timestep)  # validates the step
+    SceneConfig().with_timestep(self.timestep)  # validates the step
     if self.moduli_per_call is not None and self.moduli_per_call < 1:
       raise InputError(f"moduli_per_call must be at least 1 (0: all of an object's moduli), got {self.moduli_per_call}")
 
@@ -772,7 +766,7 @@ def run_call(task: CallTask) -> list[UnitOutput]:
     if "dynamic" in inspect.signature(evaluate).parameters:
       kwargs["dynamic"] = task.dynamic
     if task.timestep is not None:
-      kwargs["scene_config"] = scene_config(task.timestep)
+      kwargs["scene_config"] = SceneConfig().with_timestep(task.timestep)
     obj = task.units[0].object
     table = evaluate(
       obj.source,

@@ -67,12 +67,15 @@ class SceneConfig:
   gmsh_min_nodes: int = 3000
   memory: str = "256M"
 
-  def with_timestep(self, timestep: float) -> SceneConfig:
-    """The same scene stepped at `timestep` [s], the contact time constant scaled with it.
+  def with_timestep(self, timestep: float | None) -> SceneConfig:
+    """The same scene stepped at `timestep` [s], the contact time constant scaled with it (None:
+    this scene's step, unchanged).
 
     The contacts are tuned at timeconst = 2 steps, the stiffest MuJoCo allows (it raises a smaller
     timeconst to 2 steps), so the constant keeps its ratio to the step.
     """
+    if timestep is None:
+      return self
     if not 0 < timestep < math.inf:
       raise InputError(f"the timestep must be a finite step > 0 s, got {timestep:g}")
     timeconst, dampratio = self.contact_solref

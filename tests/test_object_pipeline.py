@@ -111,18 +111,45 @@ def test_scene_file_round_trip(tmp_path):
   assert model.body_mass[model.flex_vertbodyid].sum() == pytest.approx(900 * share.sum(), rel=1e-8)
 
 
-def test_scene_at_another_timestep_keeps_its_contacts_two_steps_stiff(tmp_path):
+def _rest_penetration(config) -> float:
+  """Mean depth [m] of the settled prism's contacts with the platform (MuJoCo C's settle phase)."""
+  from mjdefgrasp.backends import mujoco_c
+  from mjdefgrasp.protocol.config import ProtocolConfig
+
+  gm = mujoco_c.prepare(build_scene(load_object("prism"), Material(), config=config), ProtocolConfig())
+  data = mujoco.MjData(gm.model)
+  mujoco.mj_setState(gm.model, data, gm.settled_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+  mujoco.mj_forward(gm.model, data)
+  on_platform = [k for k in range(data.ncon) if gm.platform_geom in data.contact.geom[k]]
+  assert on_platform, "the settled prism rests on the platform"
+  return -float(np.mean(data.contact.dist[on_platform]))
+
+
+def test_scene_at_another_timestep_keeps_its_contacts_as_stiff(tmp_path):
+  import dataclasses
+
   from mjdefgrasp.errors import InputError
   from mjdefgrasp.scene.build import SceneConfig
 
+  # Up to timeconst * dampratio the discrete integrator honours the contact spring: 2 ms keeps it.
   config = SceneConfig().with_timestep(2e-3)
-  assert config.contact_solref == pytest.approx((4e-3, 1.0))
+  assert (config.contact_solref, config.contact_solimp) == (SceneConfig().contact_solref, SceneConfig().contact_solimp)
   assert SceneConfig().with_timestep(1e-3) == SceneConfig()
   assert config.with_timestep(None) is config
   model = load_model(build_scene(load_object("prism"), Material(), config=config).write(tmp_path / "scene.xml"))
   assert model.opt.timestep == pytest.approx(2e-3)
-  assert model.geom("platform").solref == pytest.approx([4e-3, 1.0])
-  assert model.flex_solref[0] == pytest.approx([4e-3, 1.0])
+  assert model.flex_solref[0] == pytest.approx([2e-3, 1.0])
+  # The object rests as deep in the platform at 2 ms as at 1 ms; scaling the time constant with the
+  # step (4 ms, 4x softer) would sink it several times deeper.
+  at_1ms, at_2ms = _rest_penetration(SceneConfig()), _rest_penetration(config)
+  scaled = _rest_penetration(dataclasses.replace(config, contact_solref=(4e-3, 1.0)))
+  assert at_2ms == pytest.approx(at_1ms, rel=0.1)
+  assert scaled > 2.5 * at_1ms
+  # Past it the time constant becomes the step and each bound's 1 - d shrinks by the square of the
+  # raise, so a_u (1 - d) timeconst^2 stays; dmax is already at MuJoCo's cap.
+  longer = SceneConfig().with_timestep(4e-3)
+  assert longer.contact_solref == pytest.approx((4e-3, 1.0))
+  assert longer.contact_solimp == pytest.approx((1 - 0.05 / 4, mujoco.mjMAXIMP, 0.001, 0.5, 2.0))
   with pytest.raises(InputError, match="timestep"):
     SceneConfig().with_timestep(-1e-3)
 

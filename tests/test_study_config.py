@@ -215,7 +215,7 @@ def test_timestep_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=message):
       study.load_config(_write(tmp_path, bad + "\n" + SMALL))
 
-  for timestep, expected in [(0.002, (0.002, 0.004)), (None, None)]:
+  for timestep, expected in [(0.002, (0.002, 0.002)), (None, None)]:
     scene = _evaluate_kwargs(dataclasses.replace(config, timestep=timestep), tmp_path, monkeypatch).get("scene_config")
     assert (None if scene is None else (scene.timestep, scene.contact_solref[0])) == pytest.approx(expected)
 

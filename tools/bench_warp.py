@@ -293,7 +293,7 @@ def main() -> None:
                            " and cap; 'scene' = the scene's (default, CG)")
   parser.add_argument("--timestep", type=timestep_arg, nargs="+", default=[None],
                       help="simulation step(s) [s] of the scene, each object run at each (MuJoCo C rows too);"
-                           " the contact time constant scales with it (SceneConfig.with_timestep); 'scene' = 1 ms (default)")
+                           " the contacts kept as stiff (SceneConfig.with_timestep); 'scene' = 1 ms (default)")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),

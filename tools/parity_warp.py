@@ -115,7 +115,7 @@ def main() -> None:
                       help="solver iteration cap of both runs (default: the scene's; a low cap for CPU checks)")
   parser.add_argument("--hold-time", type=float, default=None, help="pickup hold [s] (default: the paper's)")
   parser.add_argument("--timestep", type=timestep_arg, default=None,
-                      help="simulation step [s] of both runs, the contact time constant scaled with it (default: the scene's)")
+                      help="simulation step [s] of both runs, the contacts kept as stiff (SceneConfig.with_timestep; default: the scene's)")
   parser.add_argument("--c-dir", type=pathlib.Path, default=None,
                       help="the MuJoCo C run's folder (grasps.npy, c/): reused where finished, so C can run elsewhere first")
   parser.add_argument("--warp-tolerance", type=_tolerance, nargs="+", default=[None],
@@ -126,7 +126,7 @@ def main() -> None:
                       help="Warp constraint solver(s) (cg, newton), one Warp run per (tolerance, cap, solver); 'scene' = the scene's (default)")
   parser.add_argument("--warp-timestep", type=timestep_arg, nargs="+", default=[None],
                       help="simulation step(s) [s] of the Warp scene, one Warp run per (tolerance, cap, solver, step),"
-                           " the contact time constant scaled with it (SceneConfig.with_timestep); C keeps the scene's."
+                           " the contacts kept as stiff (SceneConfig.with_timestep); C keeps the scene's."
                            " 'scene' = the scene's (default)")
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")

@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   )
   parser.add_argument(
     "--timestep", type=float, default=None,
-    help="simulation step [s] on either backend, the contact time constant and hand gains following it"
+    help="simulation step [s] on either backend, the contacts kept as stiff and the hand gains following it"
          " (default 0.001; README: Simulation settings has what 0.002 changes)",
   )
   parser.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default ./{DEFAULT_OUT})")

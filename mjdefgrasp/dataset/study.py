@@ -140,7 +140,7 @@ class StudyConfig:
     backend: simulation engine.
     warp: the Warp backend's solver settings (backend = warp only).
     timestep: simulation step [s] of every unit's scene on either backend (None: the scene's,
-      1 ms); the contact time constant and the hand gains follow it (SceneConfig.with_timestep).
+      1 ms); the contacts stay as stiff and the hand gains follow it (SceneConfig.with_timestep).
     protocol: the grasp protocol, with any overrides applied.
     dynamic: the dynamic tests' settings (reorient, linear, angular), with any overrides applied.
     out: study root directory.

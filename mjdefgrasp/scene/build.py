@@ -7,6 +7,7 @@ import math
 import pathlib
 import string
 
+import mujoco
 import numpy as np
 
 from mjdefgrasp import _paths, elasticity
@@ -68,19 +69,32 @@ class SceneConfig:
   memory: str = "256M"
 
   def with_timestep(self, timestep: float | None) -> SceneConfig:
-    """The same scene stepped at `timestep` [s], the contact time constant scaled with it (None:
-    this scene's step, unchanged).
+    """The same scene stepped at `timestep` [s], its contacts as stiff as at this scene's step
+    (None: this scene's step, unchanged).
 
-    The contacts are tuned at timeconst = 2 steps, the stiffest MuJoCo allows (it raises a smaller
-    timeconst to 2 steps), so the constant keeps its ratio to the step.
+    Under the discrete integrator MuJoCo honours a contact's spring while timeconst · dampratio ≥
+    the step (its refsafe replaces stiffer rows, in C and in MuJoCo Warp alike), so the contacts
+    keep their solref up to that step. Past it the time constant is raised to the step, and each
+    impedance bound's 1 − d is lowered by (timeconst_old / timeconst_new)², down to MuJoCo's cap
+    d ≤ 0.9999: the rest penetration under a load, a_u (1 − d) timeconst² dampratio² (MuJoCo's
+    modeling guide), stays what it was (tests/test_object_pipeline.py).
     """
     if timestep is None:
       return self
     if not 0 < timestep < math.inf:
       raise InputError(f"the timestep must be a finite step > 0 s, got {timestep:g}")
     timeconst, dampratio = self.contact_solref
+    resolved = timestep / dampratio
+    if timeconst >= resolved:
+      return dataclasses.replace(self, timestep=float(timestep))
+    softer = (timeconst / resolved) ** 2
+    dmin, dmax, *shape = self.contact_solimp
     return dataclasses.replace(
-      self, timestep=float(timestep), contact_solref=(timeconst * timestep / self.timestep, dampratio))
+      self,
+      timestep=float(timestep),
+      contact_solref=(resolved, dampratio),
+      contact_solimp=(*(min(1.0 - (1.0 - d) * softer, mujoco.mjMAXIMP) for d in (dmin, dmax)), *shape),
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -63,19 +63,21 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
     q = rng.uniform(0.0, 0.04, (nworld, 2))
     v = rng.normal(scale=0.05, size=(nworld, 2))
     in_contact = k >= touch_at
+    depth = np.where(in_contact, rng.uniform(0.0, 3e-4, (nworld, 2)), 0.0)
     # forces that settle at the set point, so the law reaches CONVERGED
     force = np.where(in_contact, 0.5 * target[:, None] * (1 + 0.01 * rng.normal(size=(nworld, 2))), 0.0)
     force = np.where(raised[:, None] & (k >= raise_at) & (k < raise_at + 60), 0.5 * force, force)  # lags the new ramp
     expected, state = squeeze.squeeze_step(
       state, time=t, timestep=dt, finger_position=q, finger_velocity=v, finger_force=force,
-      in_contact=in_contact, target_force=target, config=protocol.squeeze,
+      in_contact=in_contact, finger_depth=depth, target_force=target, config=protocol.squeeze,
     )
     wp.launch(
       kernels.squeeze_kernel, dim=nworld,
       inputs=[
         s_params, wp.array(np.full(nworld, t, np.float32)), wp.array(q.astype(np.float32)),
         wp.array(v.astype(np.float32)), wp.vec2i(0, 1), wp.vec2i(0, 1), wp.array(force.astype(np.float32)),
-        wp.array(in_contact.astype(np.int32)), wp.array(target.astype(np.float32)), ramp_from, wp.vec2i(0, 1),
+        wp.array(in_contact.astype(np.int32)), wp.array(depth.astype(np.float32)), wp.array(target.astype(np.float32)),
+        ramp_from, wp.vec2i(0, 1),
         dev["phase"], dev["contact_time"], dev["contact_separation"], dev["filtered"], dev["integral"],
         dev["within_since"], dev["converged_time"],
       ],
@@ -85,6 +87,8 @@ def test_squeeze_kernel_follows_squeeze_step_through_every_phase():
     np.testing.assert_allclose(ctrl.numpy(), expected, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(dev["filtered"].numpy(), state.filtered_force, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(dev["converged_time"].numpy(), state.converged_time, atol=1e-6)
+    # the pad-to-surface separation at first contact: q - h·v plus each pad's depth
+    np.testing.assert_allclose(dev["contact_separation"].numpy(), state.contact_separation, atol=1e-7)
     seen.update(state.phase.tolist())
   assert seen == {0, 1, 2}
   assert np.all(state.converged_time[raised] > raise_at * dt)  # converged again, at the raised target

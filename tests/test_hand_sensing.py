@@ -112,6 +112,7 @@ def test_contacts_per_finger_signs_and_selection():
     contact_pos=np.arange(12.0).reshape(4, 3),
     contact_frame=np.stack([flipped, eye, flipped, eye]),
     contact_force=np.array([[3.0, 0, 0, 0, 0, 0], [4.0, 0, 0, 0, 0, 0], [2.0, 1.0, 0, 0, 0, 0], [9.0] + [0] * 5]),
+    contact_dist=np.array([-1e-4, -3e-4, 2e-5, -9e-3]),
     finger_geoms=np.array([[1, 7], [2, 8]]),
     closing_direction=np.array([[-1.0, 0, 0], [1.0, 0, 0]]),
     object_flex=0,
@@ -122,9 +123,11 @@ def test_contacts_per_finger_signs_and_selection():
   np.testing.assert_allclose(out.normal_force, [7.0, 2.0])
   np.testing.assert_array_equal(out.count, [2, 1])
   np.testing.assert_allclose(out.points[1], [[6.0, 7.0, 8.0]])
+  # depth: the finger's deepest contact; a contact inside its margin but not touching is 0 deep
+  np.testing.assert_allclose(out.depth, [3e-4, 0.0])
   with pytest.raises(InputError):
     sensing.contacts_per_finger(
       contact_geom=np.zeros((0, 2)), contact_flex=np.zeros((0, 2)), contact_pos=np.zeros((0, 3)),
-      contact_frame=np.zeros((0, 9)), contact_force=np.zeros((0, 6)), finger_geoms=np.array([[1], [2]]),
+      contact_frame=np.zeros((0, 9)), contact_force=np.zeros((0, 6)), contact_dist=np.zeros(0), finger_geoms=np.array([[1], [2]]),
       closing_direction=np.eye(3)[:2],
     )

@@ -17,6 +17,7 @@ from mjdefgrasp.material import PAPER_MODULI
 from mjdefgrasp.cli.main import main
 from mjdefgrasp.protocol.config import ForceRule, PickupConfig, PickupSuccessRule, ProtocolConfig, SqueezeConfig
 from mjdefgrasp.protocol.dynamic import REFERENCE_ANGULAR, REFERENCE_LINEAR, DynamicConfig
+from mjdefgrasp.scene.build import SceneConfig
 
 # Top-down grasp across the prism's 3 cm side (world y), pads centred 5 mm above its middle:
 # hand z (approach) = −world z, hand x (closing) = world y.
@@ -58,8 +59,10 @@ def test_metrics_follow_stiffness(centred_runs):
   assert table.loc[2e9, "deformation_max"] < 1e-5
   assert table.loc[2e4, "deformation_max"] > 1e-4
   np.testing.assert_allclose(table.grav_align, np.pi / 2, atol=1e-3)
-  # the jaw closes to about the prism's 3 cm width, further on a softer object
-  assert table.gripper_sep.between(0.025, 0.031).all()
+  # the pads close on the prism's 3 cm side (plus the flex's collision radius on each side),
+  # further on a softer object
+  assert table.gripper_sep.between(0.025, 0.03 + 2 * SceneConfig().flex_radius + 1e-5).all()
+  assert table.gripper_sep.is_monotonic_increasing
   assert table.squeeze_dist.is_monotonic_decreasing
   # dynamic tests did not run: missing, never 0
   assert table[["linear_instability", "angular_instability", "deformation_controllability"]].isna().all().all()

@@ -299,8 +299,13 @@ class GraspRun:
   def hand_touches_object(self) -> bool:
     return bool(np.any(self.contacts().count > 0))
 
-  def separation(self) -> float:
-    return float(self.data.qpos[self.gm.hand.finger_qpos].sum())
+  def surface_separation(self, contacts: sensing.FingerContacts) -> float:
+    """Pad-to-surface finger separation [m] of the last step, whose `contacts` these are."""
+    ids = self.gm.hand
+    return float(squeeze_law.surface_separation(
+      finger_position=self.data.qpos[ids.finger_qpos], finger_velocity=self.data.qvel[ids.finger_dofs],
+      finger_depth=contacts.depth, timestep=self.model.opt.timestep,
+    ))
 
   # -- stepping -----------------------------------------------------------------------------
   def step(self, contacts: sensing.FingerContacts) -> None:
@@ -314,6 +319,7 @@ class GraspRun:
       finger_velocity=data.qvel[ids.finger_dofs][None],
       finger_force=contacts.normal_force[None],
       in_contact=contacts.in_contact[None],
+      finger_depth=contacts.depth[None],
       target_force=np.array([self.target_force]),
       config=gm.protocol.squeeze,
     )
@@ -449,7 +455,7 @@ def _squeeze(run: GraspRun, result: PickupResult) -> bool:
   features = _features(run, contacts)
   record_at_force(
     gm, result, features, at_force,
-    separation=run.separation(), force=float(run.squeeze.filtered_force[0].sum()),
+    separation=features.gripper_sep, force=float(run.squeeze.filtered_force[0].sum()),
   )
   return True
 
@@ -459,8 +465,9 @@ def record_at_force(
 ) -> None:
   """Fills the features, per-finger values and pre-contact / at-force arrays of a converged squeeze.
 
-  at_force: node positions at convergence, world [m], shape (n, 3); separation: finger separation
-  [m]; force: total filtered closing force [N]. Shared by the C and Warp backends.
+  at_force: node positions at convergence, world [m], shape (n, 3); separation: pad-to-surface
+  finger separation [m] (the features' gripper_sep); force: total filtered closing force [N].
+  Shared by the C and Warp backends.
   """
   result.features = features.as_row()
   result.per_finger = {
@@ -623,7 +630,7 @@ def _features(run: GraspRun, contacts: sensing.FingerContacts) -> GraspFeatures:
     hand_rotation=rotation,
     distal_edge_centres=distal,
     contact_separation=float(run.squeeze.contact_separation[0]),
-    separation=run.separation(),
+    separation=run.surface_separation(contacts),
   )
 
 

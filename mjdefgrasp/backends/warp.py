@@ -752,7 +752,7 @@ class HandDrive:
 
   target: the controller's per-world set points (pos, quat, linvel, angvel, linacc, angacc),
   written by the batch; contacts: per world and finger, closing-axis force [N], count, point sum
-  [m], and whether the object touches the platform, rewritten by sense().
+  [m], deepest contact depth [m], and whether the object touches the platform, rewritten by sense().
   """
 
   def __init__(self, model: mujoco.MjModel, gm: mujoco_c.GraspModel, nworld: int, pose_world: np.ndarray | None = None):
@@ -778,7 +778,8 @@ class HandDrive:
     )
     self.contacts = dict(
       force=wp.zeros((nworld, 2), dtype=float), count=wp.zeros((nworld, 2), dtype=int),
-      point_sum=wp.zeros((nworld, 2), dtype=wp.vec3), on_platform=wp.zeros(nworld, dtype=int),
+      point_sum=wp.zeros((nworld, 2), dtype=wp.vec3), depth=wp.zeros((nworld, 2), dtype=float),
+      on_platform=wp.zeros(nworld, dtype=int),
     )
 
   def control(self, d) -> None:
@@ -799,17 +800,20 @@ class HandDrive:
   def sense(self, m, d) -> None:
     """Rewrites `contacts` from d's contacts and constraint forces."""
     c = self.contacts
-    wp.launch(kernels.clear_contacts_kernel, dim=self.nworld, inputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]])
+    wp.launch(
+      kernels.clear_contacts_kernel, dim=self.nworld,
+      inputs=[c["force"], c["count"], c["point_sum"], c["depth"], c["on_platform"]],
+    )
     wp.launch(
       kernels.finger_contacts_kernel,
       dim=d.naconmax,
       inputs=[
-        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.frame,
+        m.opt.cone, d.nacon, d.naconmax, d.contact.geom, d.contact.flex, d.contact.pos, d.contact.dist, d.contact.frame,
         d.contact.friction, d.contact.dim, d.contact.efc_address, d.contact.adhesion, d.contact.worldid,
         d.contact.type, CONSTRAINT_BIT, d.efc.force, d.njmax, d.xmat, self.ids.hand_body, self.finger_geoms,
         self.flex_id, self.platform_geom,
       ],
-      outputs=[c["force"], c["count"], c["point_sum"], c["on_platform"]],
+      outputs=[c["force"], c["count"], c["point_sum"], c["depth"], c["on_platform"]],
     )
 
 
@@ -953,6 +957,7 @@ class _Batch:
     n = self.nworld
     return dict(
       time=wp.array(np.full(n, np.nan, dtype=np.float32)), finger_q=wp.zeros((n, 2), dtype=float),
+      surface_separation=wp.zeros(n, dtype=float),
       rotation=wp.zeros(n, dtype=wp.mat33), pads=wp.zeros((n, 2), dtype=wp.vec3),
       count=wp.zeros((n, 2), dtype=int), point_sum=wp.zeros((n, 2), dtype=wp.vec3),
       filtered=wp.zeros((n, 2), dtype=float), nodes=wp.zeros((n, self.nvert), dtype=wp.vec3),
@@ -970,7 +975,7 @@ class _Batch:
       dim=self.nworld,
       inputs=[
         self.squeeze_params, d.time, d.qpos, d.qvel, self.finger_qpos, self.finger_dof, c["force"], c["count"],
-        self.target_force, sq["ramp_from"], self.finger_actuator, sq["phase"], sq["contact_time"], sq["contact_separation"],
+        c["depth"], self.target_force, sq["ramp_from"], self.finger_actuator, sq["phase"], sq["contact_time"], sq["contact_separation"],
         sq["filtered"], sq["integral"], sq["within_since"], sq["converged_time"],
       ],
       outputs=[d.ctrl],
@@ -1015,10 +1020,13 @@ class _Batch:
         kernels.capture_small_kernel,
         dim=self.nworld,
         inputs=[
-          flag, d.time, d.qpos, self.finger_qpos, d.xmat, self.ids.hand_body, d.site_xpos, self.pad_sites,
-          c["count"], c["point_sum"], self.sq["filtered"],
+          flag, d.time, d.qpos, d.qvel, self.finger_qpos, self.finger_dof, self.squeeze_params.timestep, d.xmat,
+          self.ids.hand_body, d.site_xpos, self.pad_sites, c["count"], c["point_sum"], c["depth"], self.sq["filtered"],
         ],
-        outputs=[s["time"], s["finger_q"], s["rotation"], s["pads"], s["count"], s["point_sum"], s["filtered"]],
+        outputs=[
+          s["time"], s["finger_q"], s["surface_separation"], s["rotation"], s["pads"], s["count"], s["point_sum"],
+          s["filtered"],
+        ],
       )
       wp.launch(
         kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert),
@@ -1043,10 +1051,14 @@ class _Batch:
       kernels.capture_small_kernel,
       dim=self.nworld,
       inputs=[
-        fk["flag"], d.time, d.qpos, self.finger_qpos, d.xmat, self.ids.hand_body, d.site_xpos, self.pad_sites,
-        self.contacts["count"], self.contacts["point_sum"], self.sq["filtered"],
+        fk["flag"], d.time, d.qpos, d.qvel, self.finger_qpos, self.finger_dof, self.squeeze_params.timestep,
+        d.xmat, self.ids.hand_body, d.site_xpos, self.pad_sites, self.contacts["count"], self.contacts["point_sum"],
+        self.contacts["depth"], self.sq["filtered"],
       ],
-      outputs=[s["time"], s["finger_q"], s["rotation"], s["pads"], s["count"], s["point_sum"], s["filtered"]],
+      outputs=[
+        s["time"], s["finger_q"], s["surface_separation"], s["rotation"], s["pads"], s["count"], s["point_sum"],
+        s["filtered"],
+      ],
     )
     wp.launch(kernels.capture_nodes_kernel, dim=(self.nworld, self.nvert), inputs=[fk["flag"], d.flexvert_xpos, self.vert_start], outputs=[s["nodes"]])
     for name in STATE_ROWS:
@@ -1196,7 +1208,7 @@ def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResul
   counts = host["force_count"][w].astype(int)
   centres = host["force_point_sum"][w] / np.maximum(counts, 1)[:, None]
   distal = pads + (FRANKA.distal_edge_z - FRANKA.pad_centre_z) * rotation[:, 2][None]
-  separation = float(host["force_finger_q"][w].sum())
+  separation = float(host["force_surface_separation"][w])
   features = grasp_features(
     # the device keeps each finger's contact count and point sum: count copies of the mean give
     # grasp_features the same centre and count as the individual points

@@ -83,6 +83,23 @@ class PickupParams:
   finger_closed: float
 
 
+@wp.func
+def _surface_separation(
+  qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
+  finger_qpos: wp.vec2i,
+  finger_dof: wp.vec2i,
+  finger_depth: wp.array2d(dtype=float),
+  timestep: float,
+  w: int,
+) -> float:
+  """mjdefgrasp.protocol.squeeze.surface_separation of world w [m]."""
+  total = float(0.0)
+  for f in range(2):
+    total += qpos[w, finger_qpos[f]] - timestep * qvel[w, finger_dof[f]] + finger_depth[w, f]
+  return total
+
+
 @wp.kernel
 def squeeze_kernel(
   params: SqueezeParams,
@@ -93,6 +110,7 @@ def squeeze_kernel(
   finger_dof: wp.vec2i,
   finger_force: wp.array2d(dtype=float),
   finger_count: wp.array2d(dtype=int),
+  finger_depth: wp.array2d(dtype=float),
   target_force: wp.array(dtype=float),
   ramp_from: wp.array(dtype=float),
   finger_actuator: wp.vec2i,
@@ -123,7 +141,7 @@ def squeeze_kernel(
   ph = phase[w]
   if ph == SQUEEZE_CLOSING and both:
     contact_time[w] = t
-    contact_separation[w] = qpos[w, finger_qpos[0]] + qpos[w, finger_qpos[1]]
+    contact_separation[w] = _surface_separation(qpos, qvel, finger_qpos, finger_dof, finger_depth, dt, w)
     ph = SQUEEZE_SQUEEZING
 
   ramp = float(0.0)
@@ -287,6 +305,7 @@ def clear_contacts_kernel(
   finger_force: wp.array2d(dtype=float),
   finger_count: wp.array2d(dtype=int),
   finger_point_sum: wp.array2d(dtype=wp.vec3),
+  finger_depth: wp.array2d(dtype=float),
   on_platform: wp.array(dtype=int),
 ):
   w = wp.tid()
@@ -294,6 +313,7 @@ def clear_contacts_kernel(
     finger_force[w, f] = 0.0
     finger_count[w, f] = 0
     finger_point_sum[w, f] = wp.vec3(0.0)
+    finger_depth[w, f] = 0.0
   on_platform[w] = 0
 
 
@@ -343,6 +363,7 @@ def finger_contacts_kernel(
   contact_geom: wp.array(dtype=wp.vec2i),
   contact_flex: wp.array(dtype=wp.vec2i),
   contact_pos: wp.array(dtype=wp.vec3),
+  contact_dist: wp.array(dtype=float),
   contact_frame: wp.array(dtype=wp.mat33),
   contact_friction: wp.array(dtype=vec5),
   contact_dim: wp.array(dtype=int),
@@ -362,9 +383,11 @@ def finger_contacts_kernel(
   finger_force: wp.array2d(dtype=float),
   finger_count: wp.array2d(dtype=int),
   finger_point_sum: wp.array2d(dtype=wp.vec3),
+  finger_depth: wp.array2d(dtype=float),
   on_platform: wp.array(dtype=int),
 ):
-  """One thread per contact slot: closing-axis force, count and point sum per (world, finger)."""
+  """One thread per contact slot: closing-axis force, count, point sum and deepest contact depth
+  per (world, finger)."""
   c = wp.tid()
   if c >= wp.min(nacon[0], naconmax):
     return
@@ -399,6 +422,7 @@ def finger_contacts_kernel(
       wp.atomic_add(finger_force, w, f, sign * wp.dot(world_force, closing))
       wp.atomic_add(finger_count, w, f, 1)
       wp.atomic_add(finger_point_sum, w, f, contact_pos[c])
+      wp.atomic_max(finger_depth, w, f, -contact_dist[c])
 
 
 @wp.kernel
@@ -560,17 +584,22 @@ def capture_small_kernel(
   flag: wp.array(dtype=int),
   time: wp.array(dtype=float),
   qpos: wp.array2d(dtype=float),
+  qvel: wp.array2d(dtype=float),
   finger_qpos: wp.vec2i,
+  finger_dof: wp.vec2i,
+  timestep: float,
   xmat: wp.array2d(dtype=wp.mat33),
   hand_body: int,
   site_xpos: wp.array2d(dtype=wp.vec3),
   pad_sites: wp.vec2i,
   finger_count: wp.array2d(dtype=int),
   finger_point_sum: wp.array2d(dtype=wp.vec3),
+  finger_depth: wp.array2d(dtype=float),
   filtered_force: wp.array2d(dtype=float),
   # out
   out_time: wp.array(dtype=float),
   out_finger_q: wp.array2d(dtype=float),
+  out_surface_separation: wp.array(dtype=float),
   out_rotation: wp.array(dtype=wp.mat33),
   out_pads: wp.array2d(dtype=wp.vec3),
   out_count: wp.array2d(dtype=int),
@@ -582,6 +611,7 @@ def capture_small_kernel(
   if flag[w] == 0:
     return
   out_time[w] = time[w]
+  out_surface_separation[w] = _surface_separation(qpos, qvel, finger_qpos, finger_dof, finger_depth, timestep, w)
   out_rotation[w] = xmat[w, hand_body]
   for f in range(2):
     out_finger_q[w, f] = qpos[w, finger_qpos[f]]

@@ -39,8 +39,8 @@ FEATURE_COLUMNS = (
   "perp_dist",  # [m]
   "num_contacts",
   "edge_dist",  # [m]
-  "squeeze_dist",  # [m]
-  "gripper_sep",  # [m]
+  "squeeze_dist",  # [m], pad-to-surface separations (metrics/features.py)
+  "gripper_sep",  # [m], pad-to-surface
   "grav_align",  # [rad]
 )
 

@@ -26,12 +26,15 @@ class FingerContacts:
   points: contact positions [m], one (k_i, 3) array per finger.
   count: number of contacts per finger, shape (2,).
   in_contact: count > 0, shape (2,).
+  depth: how deep the finger's deepest contact sinks into the object [m] (MuJoCo's soft contacts
+    let a pad penetrate; 0 without contact), shape (2,).
   """
 
   normal_force: np.ndarray
   points: list[np.ndarray]
   count: np.ndarray
   in_contact: np.ndarray
+  depth: np.ndarray
 
 
 def _member(ids: np.ndarray, of: np.ndarray) -> np.ndarray:
@@ -47,6 +50,7 @@ def contacts_per_finger(
   contact_pos: np.ndarray,
   contact_frame: np.ndarray,
   contact_force: np.ndarray,
+  contact_dist: np.ndarray,
   finger_geoms: np.ndarray,
   closing_direction: np.ndarray,
   object_flex: int | None = None,
@@ -57,7 +61,8 @@ def contacts_per_finger(
   contact_geom, contact_flex: (ncon, 2) ids of each side (−1 where the side is not a geom / flex).
   contact_pos (ncon, 3) [m]; contact_frame (ncon, 9): rows normal, tangent, tangent (MuJoCo's
   contact.frame, normal from side 0 to side 1); contact_force (ncon, 6): mj_contactForce, the
-  force side 0 exerts on side 1 in the contact frame [N].
+  force side 0 exerts on side 1 in the contact frame [N]; contact_dist (ncon,): signed distance
+  [m], negative when penetrating.
   finger_geoms (2, k): collision geoms of each finger; closing_direction (2, 3): unit world vector
   along which each pad moves when closing.
   object_flex / object_geoms: the object, a flex id or rigid geom ids (exactly one).
@@ -71,7 +76,8 @@ def contacts_per_finger(
     on_object = _member(geom, object_geoms)
   frame = np.asarray(contact_frame, dtype=float).reshape(-1, 3, 3)
   world_force = np.einsum("cji,cj->ci", frame, np.asarray(contact_force, dtype=float)[:, :3])
-  forces, points, counts = np.zeros(2), [], np.zeros(2, dtype=int)
+  dist = np.asarray(contact_dist, dtype=float).reshape(-1)
+  forces, points, counts, depth = np.zeros(2), [], np.zeros(2, dtype=int), np.zeros(2)
   for f in range(2):
     finger_side = _member(geom, finger_geoms[f])
     # A contact counts when one side is this finger and the other the object; the force on the
@@ -83,7 +89,8 @@ def contacts_per_finger(
     forces[f] = np.sum(sign[mask] * (world_force[mask] @ closing_direction[f]))
     points.append(np.asarray(contact_pos, dtype=float).reshape(-1, 3)[mask].copy())
     counts[f] = int(mask.sum())
-  return FingerContacts(normal_force=forces, points=points, count=counts, in_contact=counts > 0)
+    depth[f] = max(0.0, -float(dist[mask].min())) if counts[f] else 0.0
+  return FingerContacts(normal_force=forces, points=points, count=counts, in_contact=counts > 0, depth=depth)
 
 
 def closing_directions(data: mujoco.MjData, ids: HandIds) -> np.ndarray:
@@ -113,6 +120,7 @@ def finger_contacts(
     contact_pos=contact.pos[:ncon],
     contact_frame=contact.frame[:ncon],
     contact_force=force,
+    contact_dist=contact.dist[:ncon],
     finger_geoms=ids.finger_geoms,
     closing_direction=closing_directions(data, ids),
     object_flex=flex_id,

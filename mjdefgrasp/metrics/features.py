@@ -27,6 +27,8 @@ class GraspFeatures:
   edge_dist: patch centre to the finger's distal edge, finger-width component removed [m], shape (2,).
   squeeze_dist: separation at first two-finger contact minus separation at F_p [m].
   gripper_sep: finger separation at F_p [m].
+  Both separations are pad-to-surface (`mjdefgrasp.protocol.squeeze.surface_separation`): what a
+  gripper with hard pads would read, without the soft contacts' penetration.
   grav_align: angle between the closing axis and world vertical [rad], in [0, π/2].
   """
 
@@ -73,8 +75,8 @@ def grasp_features(
     object_com: object centre of mass [m], shape (3,).
     hand_rotation: hand frame in world (columns: closing x, width y, approach z), shape (3, 3).
     distal_edge_centres: midpoint of each finger's distal pad edge [m], shape (2, 3).
-    contact_separation: finger separation when both fingers first touched [m].
-    separation: finger separation at F_p [m].
+    contact_separation: pad-to-surface finger separation when both fingers first touched [m].
+    separation: pad-to-surface finger separation at F_p [m].
   """
   closing, width = hand_rotation[:, 0], hand_rotation[:, 1]
   centres = np.stack([np.mean(p, axis=0) if len(p) else np.full(3, np.nan) for p in contact_points])

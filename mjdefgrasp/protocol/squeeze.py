@@ -28,7 +28,8 @@ class SqueezeState:
 
   phase: SqueezePhase, shape (nworld,).
   contact_time: time both fingers first touched [s], NaN before, shape (nworld,).
-  contact_separation: finger separation then [m], NaN before, shape (nworld,).
+  contact_separation: pad-to-surface finger separation then [m] (`surface_separation`), NaN
+    before, shape (nworld,).
   filtered_force: low-passed closing-axis contact force per finger [N], shape (nworld, 2).
   integral: integral correction per finger [N], shape (nworld, 2).
   within_since: start of the current within-tolerance stretch [s], NaN if outside, shape (nworld,).
@@ -59,6 +60,26 @@ def initial_state(nworld: int) -> SqueezeState:
     converged_time=nan.copy(),
     ramp_from=np.zeros(nworld),
   )
+
+
+def surface_separation(
+  *, finger_position: np.ndarray, finger_velocity: np.ndarray, finger_depth: np.ndarray, timestep: float
+) -> np.ndarray:
+  """Finger separation measured where the pads meet the object's surface [m], shape (nworld,).
+
+  The contacts of a step are found before MuJoCo moves the joints by h·q̇, and each pad then sinks
+  into the object by its contact depth (soft contacts). Undoing both gives the separation a
+  gripper with hard pads would read: it does not jump by a step's travel at first contact, and a
+  rigid object's squeeze does not show the contacts' own compression.
+
+  Args:
+    finger_position: finger joint q after the step [m], shape (nworld, 2).
+    finger_velocity: dq/dt the step integrated [m/s], shape (nworld, 2).
+    finger_depth: each finger's deepest contact depth in that step's contacts [m], shape (nworld, 2).
+    timestep: [s].
+  """
+  surface = np.asarray(finger_position) - timestep * np.asarray(finger_velocity) + np.asarray(finger_depth)
+  return surface.sum(axis=-1)
 
 
 def closing_failure_reason(time: float, config: SqueezeConfig) -> str:
@@ -92,6 +113,7 @@ def squeeze_step(
   finger_velocity: np.ndarray,
   finger_force: np.ndarray,
   in_contact: np.ndarray,
+  finger_depth: np.ndarray,
   target_force: np.ndarray,
   config: SqueezeConfig,
 ) -> tuple[np.ndarray, SqueezeState]:
@@ -105,6 +127,7 @@ def squeeze_step(
     finger_velocity: dq/dt [m/s] (negative when closing), shape (nworld, 2).
     finger_force: measured closing-axis contact force per finger [N], shape (nworld, 2).
     in_contact: finger touches the object, shape (nworld, 2), bool.
+    finger_depth: deepest contact depth per finger [m], shape (nworld, 2).
     target_force: F_p, the total squeezing force [N], shape (nworld,).
     config: controller parameters.
 
@@ -119,7 +142,10 @@ def squeeze_step(
   closing = state.phase == SqueezePhase.CLOSING
   starts = closing & both
   contact_time = np.where(starts, time, state.contact_time)
-  contact_separation = np.where(starts, finger_position.sum(axis=1), state.contact_separation)
+  separation = surface_separation(
+    finger_position=finger_position, finger_velocity=finger_velocity, finger_depth=finger_depth, timestep=timestep
+  )
+  contact_separation = np.where(starts, separation, state.contact_separation)
   phase = np.where(starts, SqueezePhase.SQUEEZING, state.phase)
 
   # Closing: drive each free finger at closing_speed; a finger that touched first only rests on

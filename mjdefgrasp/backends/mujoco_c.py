@@ -453,21 +453,18 @@ def _squeeze(run: GraspRun, result: PickupResult) -> bool:
   result.squeeze_time = float(data.time)
   at_force = node_positions(gm, data)
   features = _features(run, contacts)
-  record_at_force(
-    gm, result, features, at_force,
-    separation=features.gripper_sep, force=float(run.squeeze.filtered_force[0].sum()),
-  )
+  record_at_force(gm, result, features, at_force, force=float(run.squeeze.filtered_force[0].sum()))
   return True
 
 
 def record_at_force(
-  gm: GraspModel, result: PickupResult, features: GraspFeatures, at_force: np.ndarray, *, separation: float, force: float
+  gm: GraspModel, result: PickupResult, features: GraspFeatures, at_force: np.ndarray, *, force: float
 ) -> None:
   """Fills the features, per-finger values and pre-contact / at-force arrays of a converged squeeze.
 
-  at_force: node positions at convergence, world [m], shape (n, 3); separation: pad-to-surface
-  finger separation [m] (the features' gripper_sep); force: total filtered closing force [N].
-  Shared by the C and Warp backends.
+  at_force: node positions at convergence, world [m], shape (n, 3); force: total filtered closing
+  force [N]. The HDF5 gripper distance is the features' pad-to-surface gripper_sep. Shared by the C
+  and Warp backends.
   """
   result.features = features.as_row()
   result.per_finger = {
@@ -476,7 +473,7 @@ def record_at_force(
     "edge_distances": features.edge_dist,
     "num_gripper_contacts": features.num_contacts,
   }
-  result.gripper_distance_at_force = separation
+  result.gripper_distance_at_force = features.gripper_sep
   result.gripper_force_at_force = force
   pre = stress_summary(gm.material, gm.reference, gm.pre_contact_positions)
   at = stress_summary(gm.material, gm.reference, at_force)

@@ -1208,7 +1208,6 @@ def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResul
   counts = host["force_count"][w].astype(int)
   centres = host["force_point_sum"][w] / np.maximum(counts, 1)[:, None]
   distal = pads + (FRANKA.distal_edge_z - FRANKA.pad_centre_z) * rotation[:, 2][None]
-  separation = float(host["force_surface_separation"][w])
   features = grasp_features(
     # the device keeps each finger's contact count and point sum: count copies of the mean give
     # grasp_features the same centre and count as the individual points
@@ -1217,12 +1216,10 @@ def _fill_force(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResul
     hand_rotation=rotation,
     distal_edge_centres=distal,
     contact_separation=float(host["sq_contact_separation"][w]),
-    separation=separation,
+    separation=float(host["force_surface_separation"][w]),
   )
   result.squeeze_time = float(host["force_time"][w])
-  mujoco_c.record_at_force(
-    gm, result, features, at_force, separation=separation, force=float(host["force_filtered"][w].sum())
-  )
+  mujoco_c.record_at_force(gm, result, features, at_force, force=float(host["force_filtered"][w].sum()))
 
 
 def _fill_end(gm: mujoco_c.GraspModel, host: dict, w: int, result: PickupResult) -> None:

@@ -87,13 +87,13 @@ class SceneConfig:
     resolved = timestep / dampratio
     if timeconst >= resolved:
       return dataclasses.replace(self, timestep=float(timestep))
-    softer = (timeconst / resolved) ** 2
+    shrink = (timeconst / resolved) ** 2
     dmin, dmax, *shape = self.contact_solimp
     return dataclasses.replace(
       self,
       timestep=float(timestep),
       contact_solref=(resolved, dampratio),
-      contact_solimp=(*(min(1.0 - (1.0 - d) * softer, mujoco.mjMAXIMP) for d in (dmin, dmax)), *shape),
+      contact_solimp=(*(min(1.0 - (1.0 - d) * shrink, mujoco.mjMAXIMP) for d in (dmin, dmax)), *shape),
     )
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from mjdefgrasp.material import Material
+from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene.build import build_scene
 
@@ -295,6 +296,14 @@ def test_reorientation_directions_match_mujoco_c(prepared, reorient_forks):
         f" median per-angle difference {np.median(np.abs(w_def - c_def) / c_def):.1%}")
   assert abs(w_def.max() - c_def.max()) <= REORIENT_LIMIT * c_def.max(), (c_def, w_def)
   assert np.median(np.abs(w_def - c_def) / c_def) <= REORIENT_LIMIT, (c_def, w_def)
+  # the stresses, computed on the device, are the NumPy stresses of the recorded nodes, and C's
+  gm = prepared.grasp
+  for k in REORIENT_DIRECTIONS:
+    host = stress_summary(gm.material, gm.reference, w[0][k].positions).von_mises
+    np.testing.assert_allclose(w[0][k].stresses, host, rtol=0, atol=1e-9 * host.max())
+  c_vm = np.array([r.stresses.max(axis=-1) for r in c])
+  w_vm = np.array([w[0][k].stresses.max(axis=-1) for k in REORIENT_DIRECTIONS])
+  assert np.median(np.abs(w_vm - c_vm) / c_vm) <= REORIENT_LIMIT, (c_vm, w_vm)
 
 
 def test_device_state_forking_seeds_the_worlds_as_the_host_path(prepared, reorient_forks):

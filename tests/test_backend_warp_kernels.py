@@ -1,5 +1,5 @@
 """The Warp controller kernels equal the NumPy controllers the MuJoCo C backend runs; the contact
-filter keeps degenerate contacts out of the solve."""
+filter keeps degenerate contacts out of the solve; the device's element stresses equal NumPy's."""
 
 from __future__ import annotations
 
@@ -14,10 +14,14 @@ from mujoco_warp._src import constraint as mjw_constraint  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_kernels as kernels  # noqa: E402
+from mjdefgrasp.backends import warp_stress  # noqa: E402
+from mjdefgrasp.elasticity import constitutive  # noqa: E402
 from mjdefgrasp.hand import control, rotations  # noqa: E402
 from mjdefgrasp.hand.target import HandTarget  # noqa: E402
+from mjdefgrasp.material import ElasticModel, Material  # noqa: E402
 from mjdefgrasp.protocol import squeeze  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
+from mjdefgrasp.tetra.tetmesh import structured_box  # noqa: E402
 
 FLOAT32_RTOL = 2e-5
 
@@ -248,3 +252,46 @@ def test_direction_checks_match_torn_apart_and_the_finite_check():
   # the checks clear their sums each step: run again, world 0 stays sound
   checks.launch(d, step_counter, finger_count, **vars(batch))
   assert batch.done.numpy()[0] == 0 and checks.largest.numpy()[0] == pytest.approx(spread(nodes[0]), rel=FLOAT32_RTOL)
+
+
+@pytest.mark.parametrize("model", [ElasticModel.COROTATIONAL, ElasticModel.STVK, ElasticModel.NEOHOOKEAN])
+def test_element_von_mises_on_the_device_equals_element_stress(model):
+  # states of shape (2, 3): rigid motions of the reference (zero stress), rotated homogeneous
+  # stretch-and-shear with jitter, and one element pushed through its opposite face (NaN)
+  mesh = structured_box((0.03, 0.04, 0.05), (3, 4, 4))
+  material = Material(model=model, young=2e5, poisson=0.3)
+  rng = np.random.default_rng(4)
+  offset = np.array([0.3, -0.2, 0.1])  # the scene's world placement: stress sees edges only
+  states = []
+  for k in range(6):
+    rotation = rotations.to_matrix(rotations.normalize(rng.standard_normal(4)))
+    stretch = np.eye(3) if k < 2 else np.eye(3) + 0.08 * rng.standard_normal((3, 3))
+    nodes = mesh.nodes @ (rotation @ stretch).T + offset
+    if k >= 2:
+      nodes = nodes + 2e-4 * rng.standard_normal(nodes.shape)
+    if k == 5:
+      tet = mesh.tets[7]
+      nodes[tet[0]] += 2.2 * (nodes[tet[1:]].mean(axis=0) - nodes[tet[0]])
+    states.append(nodes)
+  positions = np.asarray(states, dtype=np.float32).reshape(2, 3, mesh.num_nodes, 3)
+  shape = constitutive.reference_shape(mesh)
+
+  got = warp_stress.element_von_mises(material, shape, wp.array(positions, dtype=wp.vec3))
+  want = constitutive.element_stress(material, shape, positions.astype(np.float64)).von_mises
+
+  assert got.shape == (2, 3, mesh.num_elements)
+  assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want[1, 2]).any()
+  # rigid motions: what float32 positions 0.3 m from the origin leave (their rounding, 2e-8 m on
+  # 1 cm edges, is a strain of order 1e-6)
+  assert np.all(np.abs(got[0, :2]) < 1e-5 * material.young)
+  scale = np.nanmax(want)
+  assert scale > 1e-3 * material.young
+  np.testing.assert_allclose(np.nan_to_num(got), np.nan_to_num(want), rtol=0, atol=1e-9 * scale)
+
+
+def test_element_von_mises_of_a_rigid_material_is_zero():
+  mesh = structured_box((0.03, 0.03, 0.03), (2, 2, 2))
+  shape = constitutive.reference_shape(mesh)
+  nodes = wp.array(np.tile(mesh.nodes.astype(np.float32), (4, 1, 1)), dtype=wp.vec3)
+  out = warp_stress.element_von_mises(Material(model=ElasticModel.RIGID), shape, nodes)
+  assert out.shape == (4, mesh.num_elements) and not out.any()

@@ -40,12 +40,13 @@ import mujoco_warp as mjw
 from mjdefgrasp.backends import mujoco_c
 from mjdefgrasp.backends import warp as warp_backend
 from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.backends import warp_stress
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
+from mjdefgrasp.elasticity.constitutive import reference_shape
 from mjdefgrasp.errors import InputError, SimulationError
 from mjdefgrasp.hand.trajectory import jerk_profile, spin_profile
 from mjdefgrasp.metrics.deformation import max_deformation, spread
-from mjdefgrasp.metrics.stress import stress_summary
 from mjdefgrasp.protocol.config import PickupSuccessRule, ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, failure_acceleration, slip_force
@@ -472,7 +473,11 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   diverged = batch.diverged.numpy()
   ratio = batch.spread.numpy().astype(np.float64) / batch.rest_spread
   end_step = batch.end_step.numpy()
-  nodes = batch.nodes.numpy().astype(np.float64) if test is DynamicTest.REORIENT else None
+  nodes = von_mises = None
+  if test is DynamicTest.REORIENT:
+    nodes = batch.nodes.numpy().astype(np.float64)
+    # on the device: the NumPy stress of 4 states per world took as long as the batch's stepping
+    von_mises = warp_stress.element_von_mises(gm.material, reference_shape(gm.reference), batch.nodes)
   share = wall / batch.nworld
   out = []
   for g in range(len(forks)):
@@ -492,12 +497,10 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
       if test is DynamicTest.REORIENT:
         slots = nodes[w]
         result.positions = slots - gm.offset
-        result.stresses = np.full((batch.slots, gm.reference.num_elements), np.nan)
+        reached = np.all(np.isfinite(slots), axis=(-2, -1))
+        result.stresses = np.where(reached[:, None], von_mises[w], np.nan)
         result.deformation = np.full(batch.slots, np.nan)
-        for s in range(batch.slots):
-          if np.all(np.isfinite(slots[s])):
-            result.stresses[s] = stress_summary(gm.material, gm.reference, slots[s]).von_mises
-            result.deformation[s] = max_deformation(gm.pre_contact_positions, slots[s])
+        result.deformation[reached] = max_deformation(gm.pre_contact_positions, slots[reached])
         if not diverged[w] and np.isfinite(loss[w]):
           result.failure_reason = "the object slipped out during reorientation"
       elif not diverged[w]:

@@ -8,9 +8,10 @@ and replaced by its Warp kernel (`elasticity.warp_passive`).
 Per step, everything runs on the device with no host round trip: the squeeze law, the hand's
 computed-torque control and the platform set point (`warp_kernels`), `mujoco_warp.step`, the
 per-finger contact reduction and the per-world phase checks of `mujoco_c._simulate_pickup`. Steps
-run in chunks (captured as one CUDA graph on CUDA); the host looks at the batch only between
-chunks (all worlds finished? a buffer overflowed?) and at the end, where the metrics and features
-are computed from node positions captured on the device at each world's phase boundaries.
+run in chunks, each after the first replayed as a graph (ChunkGraphs: a CUDA graph on CUDA, Warp's
+recording of the launches on its CPU device); the host looks at the batch only between chunks
+(all worlds finished? a buffer overflowed?) and at the end, where the metrics and features are
+computed from node positions captured on the device at each world's phase boundaries.
 
 Each host loop is a generator that yields once a chunk is launched, before it reads the batch
 back (`pickup_batch_steps`); `drive` runs one to its end, and `run_concurrently` interleaves
@@ -425,6 +426,44 @@ class BatchOutcome:
   squeezed: Squeezed | None = None
 
 
+class ChunkGraphs:
+  """Launches a batch's chunks of steps: the first uncaptured, each later one as a graph of its
+  length, captured the first time that length comes (a direction batch's last chunk is shorter).
+  A graph is a CUDA graph on CUDA and Warp's recording of the launches on its CPU device, which
+  replays them without Python's per-launch cost.
+
+  The first chunk loads every kernel, which a capture cannot. Uncaptured, MuJoCo Warp's solve
+  loops (`wp.capture_while`) read their loop test back to the host at every iteration, so an
+  uncaptured step costs more than a replayed one; where graphs are captured the first chunk is
+  only CHECK_EVERY steps (`next_length`).
+
+  run_steps: launches that many steps of the batch; capture: capture graphs, or run every chunk
+  uncaptured.
+  """
+
+  def __init__(self, run_steps: Callable[[int], None], *, capture: bool):
+    self.run_steps, self.capture = run_steps, capture
+    self.graphs: dict[int, wp.Graph] = {}
+    self.launched = False
+
+  def next_length(self, *, chunk_steps: int, steps_left: int | None = None) -> int:
+    """Steps of the next chunk: chunk_steps, CHECK_EVERY for a captured batch's first, never more
+    than steps_left (None: no end)."""
+    length = CHECK_EVERY if self.capture and not self.launched else chunk_steps
+    return length if steps_left is None else min(length, steps_left)
+
+  def launch(self, length: int) -> None:
+    first, self.launched = not self.launched, True
+    if not self.capture or first:
+      self.run_steps(length)
+      return
+    if length not in self.graphs:
+      with wp.ScopedCapture() as capture:
+        self.run_steps(length)
+      self.graphs[length] = capture.graph
+    wp.capture_launch(self.graphs[length])
+
+
 def drive(steps: Generator[None, None, object], *, device: str):
   """Runs a host loop (a generator of this module or warp_dynamic) to its end on `device`; returns
   its value."""
@@ -531,9 +570,11 @@ def pickup_batch_steps(
   """Squeeze + pickup of every pose as worlds of one batch (run_pickup_batch), with its BatchReport;
   `sizes` overrides the derived buffer sizes.
 
-  chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run each
-  chunk as one CUDA graph (default: on CUDA); iterations: cap of the constraint solver and of the
-  discrete integrator's M+K solve on the Warp model (None: the scene's). Without CUDA graph
+  chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run every
+  chunk after the first as a graph (ChunkGraphs: a CUDA graph, or Warp's recording of the
+  launches on its CPU device; None or True, the default, on both; False: every step uncaptured).
+  iterations: cap of the constraint solver and of the discrete integrator's M+K solve on the Warp
+  model (None: the scene's). Without CUDA graph
   conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
   or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
   solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
@@ -573,7 +614,7 @@ def pickup_batch_steps(
         capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, graph_conditional=graph_conditional,
       )
       overflow = yield from batch.run(
-        chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+        chunk_steps=chunk_steps, capture_graph=capture_graph is not False, bar=bar,
       )
       if not overflow & BUFFER_OVERFLOWS:
         break
@@ -1105,18 +1146,11 @@ class _Batch:
     self.ev["status"].assign(status)
     self.ev["world_phase"].assign(np.where(touching, kernels.WORLD_DONE, kernels.WORLD_SQUEEZE).astype(np.int32))
     self.ev["end_time"].assign(np.where(touching, 0.0, np.nan).astype(np.float32))
-    graph = None
+    chunks = ChunkGraphs(self._chunk, capture=capture_graph)
     while True:
-      if graph is not None:
-        wp.capture_launch(graph)
-      elif capture_graph and self.steps > 0:  # the first chunk ran uncaptured and loaded every kernel
-        with wp.ScopedCapture() as capture:
-          self._chunk(chunk_steps)
-        graph = capture.graph
-        wp.capture_launch(graph)
-      else:
-        self._chunk(chunk_steps)
-      self.steps += chunk_steps
+      chunk = chunks.next_length(chunk_steps=chunk_steps)
+      chunks.launch(chunk)
+      self.steps += chunk
       yield
       overflow = int(np.bitwise_or.reduce(read_on_stream(self.d.overflow)))
       if overflow & BUFFER_OVERFLOWS:

@@ -357,24 +357,18 @@ class _DirectionBatch:
       )
     wp.launch(kernels.tick_kernel, dim=1, inputs=[self.step_counter])
 
+  def _steps(self, count: int) -> None:
+    for _ in range(count):
+      self._step()
+
   def run(self, *, chunk_steps: int, capture_graph: bool, bar=None) -> Generator[None, None, int]:
     """Runs until every world is done or the trajectory ends; returns the OR of the worlds'
     overflow bits. Yields after launching each chunk, as warp._Batch.run."""
     mjw.forward(self.m, self.d)
-    graph = None
+    chunks = warp_backend.ChunkGraphs(self._steps, capture=capture_graph)
     while self.steps < self.max_steps:
-      chunk = min(chunk_steps, self.max_steps - self.steps)
-      if graph is not None and chunk == chunk_steps:
-        wp.capture_launch(graph)
-      elif capture_graph and self.steps > 0 and chunk == chunk_steps:
-        with wp.ScopedCapture() as capture:
-          for _ in range(chunk):
-            self._step()
-        graph = capture.graph
-        wp.capture_launch(graph)
-      else:
-        for _ in range(chunk):
-          self._step()
+      chunk = chunks.next_length(chunk_steps=chunk_steps, steps_left=self.max_steps - self.steps)
+      chunks.launch(chunk)
       self.steps += chunk
       yield
       overflow = int(np.bitwise_or.reduce(warp_backend.read_on_stream(self.d.overflow)))
@@ -415,7 +409,8 @@ def direction_batch_steps(
   device (a pickup batch's BatchOutcome.fork_states) and each fork's row there; the worlds are
   then seeded on the device (state forking, no host round trip) and `forks` supply only the
   small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
-  worlds with this description (None: no bar). graph_conditional: as in warp.pickup_batch_steps.
+  worlds with this description (None: no bar). graph_conditional, capture_graph: as in
+  warp.pickup_batch_steps.
   As a generator it yields after launching each chunk; run_direction_batch runs it to its end.
   """
   if not forks:
@@ -443,7 +438,7 @@ def direction_batch_steps(
       device_states=device_states, sources=sources, graph_conditional=graph_conditional,
     )
     overflow = yield from batch.run(
-      chunk_steps=chunk_steps, capture_graph=device == "cuda" if capture_graph is None else capture_graph, bar=bar,
+      chunk_steps=chunk_steps, capture_graph=capture_graph is not False, bar=bar,
     )
     if not overflow & warp_backend.BUFFER_OVERFLOWS:
       break

@@ -44,6 +44,11 @@
 #                                            # against the units in turn and one model of K x 50 worlds, K = 1 2 4 8
 #                                            # (tools/bench_copies.py; COPIES_ARGS adds its options)
 #   bash tools/gpu_session.sh copiesmoduli   # the same with three copies at 2e4, 2e5 and 2e6 Pa
+#   bash tools/gpu_session.sh profile        # a step's GPU time by kernel at 50 and 336 worlds (2 ms, cap 50),
+#                                            # and the step with MuJoCo Warp's block_dim sets $PROFILE_SETS against its
+#                                            # defaults (tools/profile_step.py; PROFILE_ARGS adds its options)
+#   bash tools/gpu_session.sh capture        # a 50-grasp pickup batch (0.5 s hold, 2 ms, cap 50) with every step uncaptured
+#                                            # against the backend's graphs (tools/bench_capture.py; CAPTURE_ARGS adds options)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -63,7 +68,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -131,6 +136,11 @@ for stage in "$@"; do
     copies) run copies 300 tools/bench_copies.py --copies 1 2 4 8 ${COPIES_ARGS:-} --json "$OUT/copies.json" ;;
     copiesmoduli) run copiesmoduli 300 tools/bench_copies.py --moduli 2e4 2e5 2e6 --copies 1 3 ${COPIES_ARGS:-} --json "$OUT/copiesmoduli.json" ;;
     launches) run launches 300 tools/count_launches.py --device cuda --nworld 50 --json "$OUT/launches.json" ;;
+    # not linesearch_iterative=512: an H100 refuses its launch (CUDA error 701, too many resources)
+    profile) run profile "${PROFILE_LIMIT:-540}" tools/profile_step.py --block-dim ${PROFILE_SETS:-eff_pcg=256 eff_pcg=512 solve_LD_sparse_fused=256 \
+               update_gradient_grad=512,solve_beta_accumulate=512,solve_search_update_cg=512,solve_init_search_cg=512} \
+               ${PROFILE_ARGS:-} --json "$OUT/profile.json" ;;
+    capture) run capture 300 tools/bench_capture.py --device cuda --grasps 50 --hold-time 0.5 ${CAPTURE_ARGS:-} --json "$OUT/capture.json" ;;
     checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \

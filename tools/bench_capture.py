@@ -8,7 +8,9 @@ the hand, --grasps top-down grasps, the squeeze and a shortened pickup hold, thi
 same pickup batch both ways after one run that loads every kernel, --repeats times each in
 alternating order, and prints each run's wall time and world-steps/s, the median ratio, and
 whether the two give identical results (statuses, metrics and features: graphs change a batch's
-cost, not its result). It exits 1 if they differ.
+cost, not its result). It exits 1 if each way repeats its own results and the two differ. On CUDA
+the batch does not repeat itself from run to run (the README's Determinism section), and the
+tool says so instead.
 
   python tools/bench_capture.py [--device cpu|cuda] [--grasps 4] [--hold-time 0.2] [--timestep 0.002] [--json PATH]
 """
@@ -98,18 +100,25 @@ def main() -> None:
         rate = outcome.report.steps * args.grasps / wall
         print(f"  {'captured' if capture else 'uncaptured':10s} {wall:8.2f} s  {outcome.report.steps:,} steps  {rate:9,.0f} world-steps/s")
     same = len(signatures[False] | signatures[True]) == 1
+    # a way whose own runs differ is not deterministic on this device, and then the two ways
+    # cannot be told apart by their results; only two self-consistent ways that differ are a fault
+    consistent = len(signatures[False]) == 1 and len(signatures[True]) == 1
     plain, captured = statistics.median(walls[False]), statistics.median(walls[True])
     card = wp.get_device(args.device).name if args.device == "cuda" else "Warp's CPU device"
+    verdict = ("identical" if same else "DIFFERENT between the ways" if consistent else
+               f"not repeatable: {len(signatures[False])} distinct of {args.repeats} uncaptured runs,"
+               f" {len(signatures[True])} of {args.repeats} captured")
     print(f"box300, {args.grasps} grasps, step {1e3 * config.timestep:g} ms, hold {args.hold_time:g} s, cap {args.iterations},"
           f" chunks of {args.chunk_steps} on {card}: uncaptured {plain:.2f} s, captured {captured:.2f} s (medians of"
-          f" {args.repeats}): {plain / captured:.2f} x; results {'identical' if same else 'DIFFERENT'}")
+          f" {args.repeats}): {plain / captured:.2f} x; results {verdict}")
     if args.json:
       args.json.write_text(json.dumps(dict(
         device=args.device, card=card, grasps=args.grasps, timestep=config.timestep, hold_time=args.hold_time,
         iterations=args.iterations, tolerance=args.tolerance, chunk_steps=args.chunk_steps,
         uncaptured_seconds=walls[False], captured_seconds=walls[True], ratio=plain / captured, identical=same,
+        repeatable=consistent,
       ), indent=2))
-  if not same:
+  if consistent and not same:
     sys.exit(1)
 
 

@@ -574,10 +574,10 @@ def pickup_batch_steps(
   chunk after the first as a graph (ChunkGraphs: a CUDA graph, or Warp's recording of the
   launches on its CPU device; None or True, the default, on both; False: every step uncaptured).
   iterations: cap of the constraint solver and of the discrete integrator's M+K solve on the Warp
-  model (None: the scene's). Without CUDA graph
-  conditionals (Warp's CPU device) MuJoCo Warp runs the M+K solve for all `iterations`, converged
-  or not, so CPU runs of small models want a cap near what the solves need. tolerance: the
-  solvers' tolerance on the Warp model (None: the scene's; float32 rarely reaches 1e-6).
+  model (None: the scene's). Without CUDA graph conditionals (Warp's CPU device) MuJoCo Warp runs
+  the M+K solve for all `iterations`, converged or not, so CPU runs of small models want a cap
+  near what the solves need. tolerance: the solvers' tolerance on the Warp model (None: the
+  scene's; float32 rarely reaches 1e-6).
   solver: the Warp model's constraint solver, a SolverMethod (None: the scene's: CG below 1e8 Pa, Newton from there on).
   fork_delay: also fork each world this long [s] after the platform reached its lowest point
   (DynamicConfig.fork_delay), as mujoco_c.run_grasp's acceleration fork (BatchOutcome.forks).

@@ -556,7 +556,7 @@ def pickup_batch_steps(
   device: str = "cuda",
   sizes: BufferSizes | None = None,
   chunk_steps: int = 200,
-  capture_graph: bool | None = None,
+  capture_graph: bool = True,
   iterations: int | None = None,
   tolerance: float | None = None,
   solver: SolverMethod | str | None = None,
@@ -572,7 +572,7 @@ def pickup_batch_steps(
 
   chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run every
   chunk after the first as a graph (ChunkGraphs: a CUDA graph, or Warp's recording of the
-  launches on its CPU device; None or True, the default, on both; False: every step uncaptured).
+  launches on its CPU device; default True, on both; False: every step uncaptured).
   iterations: cap of the constraint solver and of the discrete integrator's M+K solve on the Warp
   model (None: the scene's). Without CUDA graph conditionals (Warp's CPU device) MuJoCo Warp runs
   the M+K solve for all `iterations`, converged or not, so CPU runs of small models want a cap
@@ -614,7 +614,7 @@ def pickup_batch_steps(
         capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, graph_conditional=graph_conditional,
       )
       overflow = yield from batch.run(
-        chunk_steps=chunk_steps, capture_graph=capture_graph is not False, bar=bar,
+        chunk_steps=chunk_steps, capture_graph=capture_graph, bar=bar,
       )
       if not overflow & BUFFER_OVERFLOWS:
         break

@@ -357,7 +357,7 @@ class _DirectionBatch:
       )
     wp.launch(kernels.tick_kernel, dim=1, inputs=[self.step_counter])
 
-  def _steps(self, count: int) -> None:
+  def _chunk(self, count: int) -> None:
     for _ in range(count):
       self._step()
 
@@ -365,7 +365,7 @@ class _DirectionBatch:
     """Runs until every world is done or the trajectory ends; returns the OR of the worlds'
     overflow bits. Yields after launching each chunk, as warp._Batch.run."""
     mjw.forward(self.m, self.d)
-    chunks = warp_backend.ChunkGraphs(self._steps, capture=capture_graph)
+    chunks = warp_backend.ChunkGraphs(self._chunk, capture=capture_graph)
     while self.steps < self.max_steps:
       chunk = chunks.next_length(chunk_steps=chunk_steps, steps_left=self.max_steps - self.steps)
       chunks.launch(chunk)
@@ -392,7 +392,7 @@ def direction_batch_steps(
   directions: np.ndarray | None = None,
   sizes: warp_backend.BufferSizes | None = None,
   chunk_steps: int = 50,
-  capture_graph: bool | None = None,
+  capture_graph: bool = True,
   iterations: int | None = None,
   tolerance: float | None = None,
   solver: warp_backend.SolverMethod | str | None = None,
@@ -438,7 +438,7 @@ def direction_batch_steps(
       device_states=device_states, sources=sources, graph_conditional=graph_conditional,
     )
     overflow = yield from batch.run(
-      chunk_steps=chunk_steps, capture_graph=capture_graph is not False, bar=bar,
+      chunk_steps=chunk_steps, capture_graph=capture_graph, bar=bar,
     )
     if not overflow & warp_backend.BUFFER_OVERFLOWS:
       break

@@ -471,7 +471,7 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   nodes = von_mises = None
   if test is DynamicTest.REORIENT:
     nodes = batch.nodes.numpy().astype(np.float64)
-    # on the device: the NumPy stress of 4 states per world took as long as the batch's stepping
+    # on the device: on the host, NumPy's stress of 4 states per world took 8.9 s of a 76.4 s battery
     von_mises = warp_stress.element_von_mises(gm.material, reference_shape(gm.reference), batch.nodes)
   share = wall / batch.nworld
   out = []

@@ -1,8 +1,9 @@
 """Element von Mises stresses of many recorded states on the device, for the reorientation test.
 
 The reorientation batch records the object's nodes at four angles in every world (288 worlds of
-the 312-node box: 1,152 states). The NumPy stress of `mjdefgrasp.elasticity.element_stress` takes
-about 8 ms a state (two SVDs per element), some 10 s on the host after the batch has ended. This
+the 312-node box: 1,152 states). The NumPy stress of `mjdefgrasp.elasticity.element_stress` (two SVDs
+per element) ran on the host after the batch had ended: 8.9 s of a 76.4 s battery on an H100
+host (by difference; README, Figures). This
 kernel evaluates the same constitutive formulas, in float64 like the NumPy path, with one thread
 per (state, element); tests/test_backend_warp_kernels.py checks it against `element_stress`.
 """

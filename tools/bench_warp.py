@@ -231,13 +231,14 @@ def status_counts(results) -> dict[str, int]:
 
 def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tests: frozenset[str], tolerance,
                          iterations, solver, device: str, label: str, units: int, graph_conditional: bool | None = None,
-                         chunk_steps: int = 50) -> dict:
+                         chunk_steps: int = 50, config: SceneConfig = SceneConfig()) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
   repeated modulus is another unit to the card); their wall time and the study at that rate.
-  graph_conditional, chunk_steps: as warp_dynamic.battery_steps takes them."""
+  graph_conditional, chunk_steps: as warp_dynamic.battery_steps takes them; config: the scene
+  settings of the single battery they are compared with (its --timestep)."""
   prepared = []
   for k in range(count):
-    scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)])
+    scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)], config=config)
     prepared.append(warp_backend.prepare(scene, ProtocolConfig()))
   started = time.perf_counter()
   ends = []
@@ -446,7 +447,7 @@ def main() -> None:
           concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
                                solver=solver, device=args.device, label=tol, units=units,
                                graph_conditional=False if args.concurrent_unconditional else None,
-                               chunk_steps=args.concurrent_chunk_steps)
+                               chunk_steps=args.concurrent_chunk_steps, config=config)
         )
     out["objects"][name if timestep is None else f"{name}@{timestep:g}s"] = entry
   if args.json:

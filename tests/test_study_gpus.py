@@ -101,3 +101,6 @@ def test_warp_calls_group_an_objects_moduli(warp_config):
   ]
   assert all(len(g) == 1 for g in study.calls(dataclasses.replace(config, backend=study.Backend.MUJOCO, moduli_per_call=None), every))
   assert study.load_config(write_study(warp_config.out.parent / "zero", "study"), overrides=["moduli_per_call=0"]).moduli_per_call is None
+  # the default: all of an object's moduli in one call (side by side they gain on the GPU; README)
+  assert study.load_config(write_study(warp_config.out.parent / "unset", "study")).moduli_per_call is None
+  assert study.load_config(write_study(warp_config.out.parent / "one", "study"), overrides=["moduli_per_call=1"]).moduli_per_call == 1

@@ -153,10 +153,12 @@ class StudyConfig:
       only under NVIDIA MPS; without it the card time-slices between them and only those idle
       phases overlap.
     moduli_per_call: Warp: up to this many of an object's moduli run in one ``evaluate`` call,
-      their batteries side by side on the card, one CUDA stream each (None: all of them). The
-      kernels of one process may overlap without MPS (a first H200 measurement found no speed-up,
-      before the per-chunk reads stopped waiting for every stream; README); each call holds its
-      units' models in GPU memory at once. MuJoCo C runs one modulus per call.
+      their batteries side by side on the card, one CUDA stream each (None, the default: all of
+      them). The kernels of one process overlap without MPS: three moduli of the 312-node box at
+      once ran 1.23 × (2 ms step) and 1.39 × (1 ms) the throughput of one battery after another on
+      an H100 (README, Figures). Each call holds its units' models in GPU memory at once, and one
+      call runs on one card: a study with fewer objects than GPUs spreads wider with 1. MuJoCo C
+      runs one modulus per call.
   """
 
   objects: tuple[ObjectSpec, ...]
@@ -174,7 +176,7 @@ class StudyConfig:
   jobs: int | None = None
   gpus: int | None = None
   units_per_gpu: int = 1
-  moduli_per_call: int | None = 1
+  moduli_per_call: int | None = None
 
   def __post_init__(self):
     if not self.objects:
@@ -386,7 +388,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     jobs=count("jobs", None, zero_is_default=True),  # 0: every core / every GPU
     gpus=count("gpus", None, zero_is_default=True),
     units_per_gpu=count("units_per_gpu", 1),
-    moduli_per_call=count("moduli_per_call", 1) or None,  # 0: all of an object's moduli
+    moduli_per_call=count("moduli_per_call", 0) or None,  # 0 (the default): all of an object's moduli
   )
 
 

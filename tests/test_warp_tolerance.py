@@ -66,3 +66,20 @@ def test_backend_collider_setting_is_part_of_a_warp_run_hash(seen, monkeypatch, 
       evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", out=out, progress=False)
     hashes.append((out / "config.hash").read_text())
   assert hashes[0] != hashes[1]
+
+
+@pytest.mark.parametrize("young, settings, warned", [
+  (2e9, {"warp_iterations": 50}, True),
+  (2e9, {"warp_solver": "cg"}, True),
+  (2e9, {"warp_tolerance": 1e-4}, False),  # the cap and solver stay the scene's
+  (2e5, {"warp_iterations": 50, "warp_solver": "cg"}, False),  # CG at cap 50 is the measured faster setting there
+])
+def test_a_stiff_object_under_a_short_warp_solve_is_noticed(seen, tmp_path, capsys, young, settings, warned):
+  # at 2e9 Pa the cap also bounds the M+K solve: the GPU's prism grasps ran away at cap 50 with CG
+  with pytest.raises(_Stop):
+    evaluate("prism", young=young, grasps=2, tests="pickup", backend="warp", device="cpu", out=tmp_path, progress=False,
+             **settings)
+  shown = [line for line in capsys.readouterr().err.splitlines() if "fall short of the scene's" in line]
+  assert len(shown) == int(warned), shown
+  if warned:
+    assert shown[0].startswith("notice: at E = 2e+09 Pa the Warp settings (")

@@ -116,6 +116,12 @@ def iterations_arg(text: str) -> int | None:
   return None if text == "scene" else int(text)
 
 
+# What the study projections leave out: every (object, E) is counted at the box's battery time,
+# while at E >= SceneConfig.newton_min_young the scene's solver is Newton, many times slower per
+# world-step on the GPU (README, Figures).
+UNTIMED = "every unit counted at this box's time; units at E >= 1e8 Pa run the scene's Newton solver, not timed here"
+
+
 def timestep_arg(text: str) -> float | None:
   """A --timestep value: 'scene' (None: the scene's, 1 ms) or a step [s] > 0."""
   if text == "scene":
@@ -265,7 +271,7 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once ({loop_form}, chunks of {chunk_steps} steps),"
         f" Warp solver tolerance {label}: {wall:.1f} s wall,"
         f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
-        + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})" if hours is not None else ""))
+        + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g}; {UNTIMED})" if hours is not None else ""))
   return dict(batteries=count, grasps=len(poses), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
               graph_conditional=graph_conditional, chunk_steps=chunk_steps,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
@@ -428,7 +434,8 @@ def main() -> None:
         if whole:
           print(
             f"  DefGraspSim study ({STUDY['objects']} objects x {STUDY['grasps']} grasps x {STUDY['moduli']} moduli x "
-            f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g})"
+            f"{STUDY['tests']} tests) at this battery time: {units * battery / 3600.0:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g};"
+            f" {UNTIMED})"
           )
         # Small batches (50 pickup worlds over a 5 s hold) leave the card mostly idle; the same
         # world-steps at the best step rate measured above bound what fuller batches could reach.

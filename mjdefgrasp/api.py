@@ -255,6 +255,24 @@ def check_warp_options(tolerance: float | None, iterations: int | None, solver: 
   return warp_backend.SolverMethod.parse(solver, option=f"{prefix}solver").value
 
 
+def _notice_short_stiff_solve(
+  materials: list[Material], scene_config: SceneConfig, iterations: int | None, solver: str | None,
+) -> None:
+  """A notice when a stiff modulus (E >= newton_min_young) gets a Warp cap below the scene's or CG:
+  the cap also bounds the discrete integrator's M+K solve, which a stiff object needs converged.
+  solver: as check_warp_options returns it (a SolverMethod value or None)."""
+  from mjdefgrasp.backends import warp as warp_backend
+
+  stiff = [m.young for m in materials if m.young >= scene_config.newton_min_young]
+  below = [text for text, given in (
+    (f"iteration cap {iterations} < {scene_config.iterations}", iterations is not None and iterations < scene_config.iterations),
+    ("CG instead of Newton", solver == warp_backend.SolverMethod.CG.value),
+  ) if given]
+  if stiff and below:
+    notice(f"at E = {stiff[0]:g} Pa the Warp settings ({', '.join(below)}) fall short of the scene's: on the GPU,"
+           " at 2e9 Pa with CG and cap 50, 49 of the prism's 50 grasps ran away (README)")
+
+
 def evaluate(
   object: str | pathlib.Path = "prism",
   *,
@@ -323,16 +341,8 @@ def evaluate(
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]
   if unused:
     notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
-  stiff = [m.young for m in materials if m.young >= scene_config.newton_min_young]
-  below = [text for text, given in (
-    (f"iteration cap {warp_iterations} < {scene_config.iterations}",
-     warp_iterations is not None and warp_iterations < scene_config.iterations),
-    ("CG instead of Newton", warp_solver == "cg"),  # check_warp_options gives SolverMethod values
-  ) if given]
-  if backend == "warp" and stiff and below:
-    # the cap also bounds the discrete integrator's M+K solve, which a stiff object needs converged
-    notice(f"at E = {stiff[0]:g} Pa the Warp settings ({', '.join(below)}) fall short of the scene's: on the GPU,"
-           " at 2e9 Pa with CG and cap 50, 49 of the prism's 50 grasps ran away (README)")
+  if backend == "warp":
+    _notice_short_stiff_solve(materials, scene_config, warp_iterations, warp_solver)
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   for text in obj.notices:
     notice(text)

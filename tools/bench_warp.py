@@ -119,7 +119,8 @@ def iterations_arg(text: str) -> int | None:
 # What the study projections leave out: every (object, E) is counted at the box's battery time,
 # while at E >= SceneConfig.newton_min_young the scene's solver is Newton, many times slower per
 # world-step on the GPU (README, Figures).
-UNTIMED = "every unit counted at this box's time; units at E >= 1e8 Pa run the scene's Newton solver, not timed here"
+UNTIMED = (f"every unit counted at this box's time; at E >= {SceneConfig().newton_min_young:g} Pa the scene's solver"
+           " is Newton, many times slower on the GPU")
 
 
 def timestep_arg(text: str) -> float | None:

@@ -14,7 +14,7 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--warp-iterations scene 100]         (and per solver iteration cap)
       [--warp-timestep scene 0.002]         (and per simulation step [s] of the Warp scene; C keeps the scene's)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
-      [--c-dir DIR [--c-only | --c-table]]  (C run first, elsewhere: see below)
+      [--c-dir DIR [--c-only | --c-table | --warp-only]]  (C run first, elsewhere, or beside: see below)
   python tools/parity_warp.py --compare C_TABLE WARP_TABLE   (two saved results.parquet, same grasps:
                                         the criteria again, simulating nothing)
 
@@ -24,7 +24,9 @@ along) evaluates the same grasp file, and where `evaluate` finds the run's confi
 unchanged it resumes every finished C grasp instead of re-simulating, so only the Warp side runs
 (the C wall time is then not quoted). Where the folder's per-grasp files are too large to carry,
 `--c-table` takes C's table (c/results.parquet, with grasps.npy) as it is, after checking it holds
-the same grasps at the same E.
+the same grasps at the same E. `--warp-only` runs only the Warp side on DIR/grasps.npy, into
+DIR/w_<setting>/, while C runs beside it (another process on the same machine); `--compare` then
+takes the two tables.
 """
 
 from __future__ import annotations
@@ -131,6 +133,8 @@ def main() -> None:
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
+  parser.add_argument("--warp-only", action="store_true",
+                      help="run the Warp side only, on --c-dir's grasps.npy, into --c-dir (C may be running beside it)")
   parser.add_argument("--c-table", action="store_true",
                       help="take C's results from --c-dir's c/results.parquet as they are (its per-grasp files need not come along)")
   parser.add_argument("--compare", type=pathlib.Path, nargs=2, metavar=("C_TABLE", "WARP_TABLE"),
@@ -144,8 +148,10 @@ def main() -> None:
       parser.error("--compare: the two tables do not hold the same grasps in the same order")
     print_row(compare(c, w))
     return
-  if (args.c_only or args.c_table) and args.c_dir is None:
-    parser.error("--c-only and --c-table need --c-dir")
+  if (args.c_only or args.c_table or args.warp_only) and args.c_dir is None:
+    parser.error("--c-only, --c-table and --warp-only need --c-dir")
+  if sum((args.c_only, args.c_table, args.warp_only)) > 1:
+    parser.error("--c-only, --c-table and --warp-only exclude one another")
 
   folder = args.c_dir or pathlib.Path(tempfile.mkdtemp(prefix="parity-"))
   grasps = args.grasps
@@ -163,12 +169,14 @@ def main() -> None:
     common["protocol"] = ProtocolConfig(pickup=PickupConfig(hold_time=args.hold_time))
   c_reused = args.c_table or (args.c_dir is not None and (folder / "c" / "results.parquet").exists())
   started = time.perf_counter()
-  if args.c_table:
+  if args.warp_only:
+    c = None
+  elif args.c_table:
     c = read_c_table(folder / "c" / "results.parquet", grasps, young=args.young)
   else:
     c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
-  if args.c_tolerance is not None:
+  if args.c_tolerance is not None and c is not None:
     scene = dataclasses.replace(common["scene_config"], tolerance=args.c_tolerance)
     looser = evaluate(args.object, out=folder / f"c_tol{args.c_tolerance:g}", backend="mujoco", jobs=args.jobs,
                       **{**common, "scene_config": scene})
@@ -180,7 +188,7 @@ def main() -> None:
   if args.c_only:
     print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
     return
-  c_where = f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
+  c_where = "not run here (--warp-only)" if c is None else f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
   print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
   runs = []
   settings = [(t, n, m, h) for t in args.warp_tolerance for n in args.warp_iterations for m in args.warp_solver
@@ -193,7 +201,7 @@ def main() -> None:
     warp_common = {**common, "scene_config": common["scene_config"].with_timestep(timestep)}
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
                  warp_iterations=cap, warp_solver=solver, **warp_common)
-    row = compare(c, w)
+    row = compare(c, w) if c is not None else dict(statuses_warp=w.status.value_counts().to_dict(), table=str(folder / f"w_{label}"))
     row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_timestep=timestep,
                warp_wall_s=time.perf_counter() - started)
     runs.append(row)
@@ -202,11 +210,14 @@ def main() -> None:
     step_text = f"timestep {1e3 * warp_common['scene_config'].timestep:g} ms"
     print(f"\n  Warp solver tolerance {tol_text}, {cap_text}, {solver_text}, {step_text}:"
           f" {row['warp_wall_s']:.1f} s wall")
-    print_row(row)
+    if c is None:
+      print(f"  Warp statuses {row['statuses_warp']}; table in {row['table']} (compare with --compare)")
+    else:
+      print_row(row)
     if args.json:  # after each run, so a run cut short keeps the ones before
       args.json.write_text(json.dumps(dict(
         object=args.object, young=args.young, grasps=args.grasps, tests=args.tests, device=args.device,
-        c_wall_s=None if c_reused else c_wall, c_reused=c_reused, runs=runs,
+        c_wall_s=None if c_reused or c is None else c_wall, c_reused=c_reused, runs=runs,
       ), indent=2, default=float))
       print(f"wrote {args.json}")
 

@@ -30,7 +30,7 @@ from mjdefgrasp.protocol.config import ProtocolConfig
 from mjdefgrasp.protocol.directions import DIRECTIONS, NUM_DIRECTIONS
 from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest
 from mjdefgrasp.scene import rigid
-from mjdefgrasp.scene.build import Scene, SceneConfig, build_scene
+from mjdefgrasp.scene.build import Scene, SceneConfig, build_scene, is_stiff
 from mjdefgrasp.scene.load import NODE_MASS_MODEL
 from mjdefgrasp.tetra.mesher import TetraConfig
 
@@ -269,8 +269,9 @@ def _notice_short_stiff_solve(
     ("CG instead of Newton", solver == warp_backend.SolverMethod.CG.value),
   ) if given]
   if stiff and below:
-    notice(f"at E = {stiff[0]:g} Pa the Warp settings ({', '.join(below)}) fall short of the scene's: on the GPU,"
-           " at 2e9 Pa with CG and cap 50, 49 of the prism's 50 grasps ran away (README)")
+    notice(f"at E = {stiff[0]:g} Pa the Warp settings ({', '.join(below)}) fall short of the scene's: on the GPU at"
+           " 2e9 Pa, CG matched MuJoCo C's pickup_success for at most 86 % of the prism's 50 grasps, even at"
+           " tolerance 1e-6 and cap 1,000 (goal 95 %; README); --backend auto runs such moduli on MuJoCo C")
 
 
 def evaluate(
@@ -311,7 +312,10 @@ def evaluate(
       their shipped meshes).
     backend: "mujoco" (MuJoCo C, grasps over processes), "warp" (MuJoCo Warp: every grasp of an
       (object, E) as worlds of one batch, then every grasp × direction of each dynamic test as
-      one batch) or "auto" (Warp when a CUDA device exists).
+      one batch) or "auto" (Warp when a CUDA device exists, for the soft moduli: a unit in the stiff
+      regime, scene.build.is_stiff, E >= SceneConfig.newton_min_young or rigid, runs on MuJoCo C,
+      where Warp's float32 CG did not hold C's pickups and its Newton is 20-30 x slower per
+      world-step than CG; the README's 2e9 Pa figures).
     device: Warp device, "cuda" or "cpu".
     warp_tolerance: constraint-solver tolerance [-] of the Warp model (None: the scene's, as on
       MuJoCo C). Float32 contact solves are costly to push to 1e-6; see the README's figures.
@@ -325,24 +329,29 @@ def evaluate(
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
   tests = parse_tests(tests)
-  backend = resolve_backend(backend, tests)
+  moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
+  repeated = sorted({e for e in moduli if moduli.count(e) > 1})
+  if repeated:  # one (object, E) unit each: a repeat would write the same rows twice
+    raise InputError(f"Young's modulus {repeated[0]:g} Pa is given more than once")
+  materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
+  on_warp = unit_backends(backend, tests, materials, scene_config) == "warp"
+  backend = "warp" if on_warp.any() else "mujoco"
   if backend == "warp":  # refused before anything is written: a rigid object, no GPU
     from mjdefgrasp.backends import warp as warp_backend
 
     warp_backend.require_deformable(material)
     device = warp_backend.resolve_device(device)
   warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
-  moduli = tuple(np.atleast_1d(np.asarray(young, dtype=np.float64)).tolist())
-  repeated = sorted({e for e in moduli if moduli.count(e) > 1})
-  if repeated:  # one (object, E) unit each: a repeat would write the same rows twice
-    raise InputError(f"Young's modulus {repeated[0]:g} Pa is given more than once")
-  materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
+  if backend == "warp" and not on_warp.all():
+    stiff = [f"{m.young:g}" for m, w in zip(materials, on_warp) if not w]
+    notice(f"--backend auto: E = {', '.join(stiff)} Pa run on MuJoCo C (stiff, E >= {scene_config.newton_min_young:g} Pa:"
+           " Warp's CG did not hold MuJoCo C's pickups there, its Newton is 20-30 x slower; --backend warp keeps them on the GPU)")
   unused = [name for name, value in (("tolerance", warp_tolerance), ("iterations", warp_iterations),
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]
   if unused:
     notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
   if backend == "warp":
-    _notice_short_stiff_solve(materials, scene_config, warp_iterations, warp_solver)
+    _notice_short_stiff_solve([m for m, w in zip(materials, on_warp) if w], scene_config, warp_iterations, warp_solver)
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   for text in obj.notices:
     notice(text)
@@ -361,6 +370,8 @@ def evaluate(
     "mesh": hashlib.sha256(np.ascontiguousarray(obj.tet.nodes).tobytes()).hexdigest(),
     "node_mass": NODE_MASS_MODEL,
   }
+  if backend == "warp" and not on_warp.all():  # only for a mixed run, so earlier runs' hashes still resume
+    config["mujoco_units"] = [m.young for m, w in zip(materials, on_warp) if not w]
   if backend == "warp":
     from mjdefgrasp.backends import warp as warp_backend
 
@@ -373,10 +384,12 @@ def evaluate(
   jobs = max(1, jobs or os.cpu_count() or 1)
 
   units, tasks, total = [], [], 0
-  scenes = {}
-  for mat in materials:
+  scenes, warp_units = {}, set()
+  for mat, warp_unit in zip(materials, on_warp):
     unit = unit_name(obj.name, mat.young)
     units.append(unit)
+    if warp_unit:
+      warp_units.add(unit)
     scenes[unit] = build_scene(obj, mat, config=scene_config)
     finished = store.finished(unit)
     total += len(grasp_set)
@@ -386,10 +399,11 @@ def evaluate(
 
   if backend == "warp":
     _evaluate_on_warp(
-      tasks, scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device, store, progress, total,
-      n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations, solver=warp_solver,
+      [t for t in tasks if t[0] in warp_units], scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device,
+      store, progress, total, n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations,
+      solver=warp_solver,
     )
-    tasks = []
+    tasks = [t for t in tasks if t[0] not in warp_units]
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
     # Grasps go in chunks of `jobs`: phase 1 (squeeze, pickup, forks) for the chunk, then phase 2
     # (every direction of every dynamic test) spread over all workers; a grasp is saved once all
@@ -436,9 +450,21 @@ def evaluate(
         "elements": obj.tet.num_elements,
       }
     },
-    "units": {unit: {"object": obj.name, "young": mat.young} for unit, mat in by_unit.items()},
+    "units": {unit: {"object": obj.name, "young": mat.young, "backend": "warp" if unit in warp_units else "mujoco"}
+              for unit, mat in by_unit.items()},
   }
   return store.finalize(units, run_info=run_info, array_shapes=schema.ARRAY_SHAPES)
+
+
+def unit_backends(
+  backend: str, tests: tuple[Test, ...], materials: list[Material], scene_config: SceneConfig,
+) -> np.ndarray:
+  """The backend of each (object, E) unit, "mujoco" or "warp", shape (len(materials),): as
+  resolve_backend, except that "auto" keeps the stiff units (scene.build.is_stiff) on MuJoCo C."""
+  resolved = resolve_backend(backend, tests)
+  auto = backend.strip().lower() == "auto"
+  return np.array(["mujoco" if resolved == "mujoco" or (auto and is_stiff(m, scene_config)) else "warp"
+                   for m in materials])
 
 
 def resolve_backend(backend: str, tests: tuple[Test, ...]) -> str:

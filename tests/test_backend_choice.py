@@ -106,3 +106,40 @@ def test_warp_battery_through_evaluate_matches_mujoco_c(tmp_path, capsys):
   assert w.deformation_controllability[0] == pytest.approx(c.deformation_controllability[0], rel=0.3)
   with h5py.File(next((tmp_path / "c").rglob("*.h5"))) as fc, h5py.File(next((tmp_path / "w").rglob("*.h5"))) as fw:
     assert sorted(fc) == sorted(fw)
+
+
+def test_auto_keeps_stiff_units_on_mujoco_c(monkeypatch):
+  from mjdefgrasp.api import unit_backends
+  from mjdefgrasp.material import ElasticModel, Material
+
+  moduli = [Material(young=e) for e in (2e4, 2e5, 2e6, 2e9)]
+  monkeypatch.setattr(warp_backend, "cuda_available", lambda: True)
+  assert list(unit_backends("auto", tuple(Test), moduli, SceneConfig())) == ["warp", "warp", "warp", "mujoco"]
+  assert list(unit_backends("warp", tuple(Test), moduli, SceneConfig())) == ["warp"] * 4  # asked for: kept on the GPU
+  assert list(unit_backends("auto", tuple(Test), moduli, SceneConfig(newton_min_young=1e6))) == ["warp", "warp", "mujoco", "mujoco"]
+  assert list(unit_backends("auto", tuple(Test), [Material(model=ElasticModel.RIGID)], SceneConfig())) == ["mujoco"]
+  monkeypatch.setattr(warp_backend, "cuda_available", lambda: False)
+  assert list(unit_backends("auto", tuple(Test), moduli, SceneConfig())) == ["mujoco"] * 4
+
+
+def test_auto_run_with_a_stiff_modulus_splits_between_backends(tmp_path, monkeypatch, capsys):
+  # A CUDA device is pretended and Warp runs on its CPU device: the 2e5 Pa unit goes to Warp, the
+  # 2e9 Pa one to MuJoCo C, whose rows must be exactly a MuJoCo C run's.
+  import json
+
+  path, grasps = _box_and_grasps(tmp_path)
+  kwargs = dict(grasps=grasps, tests="pickup", jobs=1, progress=False,
+                scene_config=SceneConfig(iterations=50),
+                protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
+  monkeypatch.setattr(warp_backend, "cuda_available", lambda: True)
+  mixed = evaluate(path, out=tmp_path / "auto", backend="auto", device="cpu", young=(2e5, 2e9), **kwargs)
+  assert "E = 2e+09 Pa run on MuJoCo C" in capsys.readouterr().err
+  units = json.loads((tmp_path / "auto" / "run.json").read_text())["units"]
+  assert {u["young"]: u["backend"] for u in units.values()} == {2e5: "warp", 2e9: "mujoco"}
+  c = evaluate(path, out=tmp_path / "c", backend="mujoco", young=2e9, **kwargs)
+  stiff = mixed[mixed.young == 2e9].reset_index(drop=True)
+  assert list(stiff.status) == list(c.status) == ["ok", "no_contact"]
+  for column in ("pickup_success", "gripper_sep", "pure_dist", "stress_max"):
+    np.testing.assert_array_equal(stiff[column].to_numpy(), c[column].to_numpy(), err_msg=column)
+  soft = mixed[mixed.young == 2e5]
+  assert list(soft.status) == ["ok", "no_contact"] and soft.pickup_success.iloc[0] == 1.0

@@ -75,7 +75,8 @@ def test_backend_collider_setting_is_part_of_a_warp_run_hash(seen, monkeypatch, 
   (2e5, {"warp_iterations": 50, "warp_solver": "cg"}, False),  # CG at cap 50 is the measured faster setting there
 ])
 def test_a_stiff_object_under_a_short_warp_solve_is_noticed(seen, tmp_path, capsys, young, settings, warned):
-  # at 2e9 Pa the cap also bounds the M+K solve: the GPU's prism grasps ran away at cap 50 with CG
+  # at 2e9 Pa the cap also bounds the M+K solve (the GPU's prism grasps ran away at cap 50 with CG),
+  # and CG held MuJoCo C's pickups for at most 86 % of them at any cap and tolerance tried
   with pytest.raises(_Stop):
     evaluate("prism", young=young, grasps=2, tests="pickup", backend="warp", device="cpu", out=tmp_path, progress=False,
              **settings)

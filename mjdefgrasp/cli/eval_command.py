@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   )
   parser.add_argument(
     "--backend", default="mujoco", choices=["mujoco", "warp", "auto"],
-    help="mujoco (MuJoCo C, default), warp (MuJoCo Warp: grasps and grasp x direction as worlds of batches) or auto (Warp when CUDA exists)",
+    help="mujoco (MuJoCo C, default), warp (MuJoCo Warp: grasps and grasp x direction as worlds of batches) or auto (Warp when CUDA exists; stiff moduli, E >= 1e8 Pa, stay on MuJoCo C)",
   )
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"], help="Warp device (default cuda)")
   parser.add_argument(

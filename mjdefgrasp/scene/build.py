@@ -187,11 +187,16 @@ def build_scene(
   return Scene(xml=xml, assets=assets, object=obj, material=material, offset=offset, mass=mass)
 
 
+def is_stiff(material: Material, config: SceneConfig) -> bool:
+  """The stiff regime: a rigid object or E >= config.newton_min_young [Pa], where the scene's
+  "auto" solver is Newton and `evaluate(backend="auto")` keeps the unit on MuJoCo C."""
+  return material.model is ElasticModel.RIGID or material.young >= config.newton_min_young
+
+
 def _solver(config: SceneConfig, material: Material) -> str:
   if config.solver != "auto":
     return config.solver
-  stiff = material.model is ElasticModel.RIGID or material.young >= config.newton_min_young
-  return "Newton" if stiff else "CG"
+  return "Newton" if is_stiff(material, config) else "CG"
 
 
 def _material_summary(material: Material) -> str:

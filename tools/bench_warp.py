@@ -302,6 +302,9 @@ def main() -> None:
   parser.add_argument("--timestep", type=timestep_arg, nargs="+", default=[None],
                       help="simulation step(s) [s] of the scene, each object run at each (MuJoCo C rows too);"
                            " the contacts kept as stiff (SceneConfig.with_timestep); 'scene' = 1 ms (default)")
+  parser.add_argument("--young", type=float, nargs="+", default=[2e5],
+                      help="Young's modulus [Pa] of the single battery, one battery each (default 2e5); with all of the"
+                           " paper's moduli the study is projected from their own times")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
@@ -391,7 +394,10 @@ def main() -> None:
       tol = setting_label(tolerance, iterations, solver)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       units = STUDY["objects"] * STUDY["moduli"]
-      if not args.no_single_battery:
+      measured = {}  # E [Pa] -> the single battery's wall time [s] at this setting
+      for young in args.young if not args.no_single_battery else []:
+        unit_wgm = wgm if young == 2e5 else warp_backend.prepare(
+          box_scene(counts, folder / f"young{young:g}", young=young, config=config), ProtocolConfig())
         started = time.perf_counter()
 
         def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them
@@ -404,7 +410,7 @@ def main() -> None:
                 flush=True)
 
         results, runs, reports = warp_dynamic.run_battery_batch(
-          wgm, poses, ProtocolConfig(), tests=battery_tests, device=args.device, iterations=iterations, tolerance=tolerance,
+          unit_wgm, poses, ProtocolConfig(), tests=battery_tests, device=args.device, iterations=iterations, tolerance=tolerance,
           solver=solver, on_batch=batch_ended,
         )
         battery = time.perf_counter() - started
@@ -418,13 +424,14 @@ def main() -> None:
                     degenerate_contacts=int(rep.degenerate_contacts.sum()))
           for key, rep in reports.items()
         }
+        measured[young] = battery
         entry.setdefault("battery", []).append(dict(
-          tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, tests=sorted(battery_tests), wall_s=battery,
+          young=young, tolerance=tolerance, iterations=iterations, solver=solver, grasps=args.grasps, tests=sorted(battery_tests), wall_s=battery,
           statuses=statuses, phases=phases, study_gpu_hours=units * battery / 3600.0 if whole else None,
           peak_memory_bytes=max(p["peak_memory_bytes"] for p in phases.values()),
         ))
         kind = "four-test battery" if whole else f"battery ({', '.join(sorted(battery_tests))})"
-        print(f"  {kind} of {args.grasps} grasps, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
+        print(f"  {kind} of {args.grasps} grasps at E = {young:g} Pa, Warp solver tolerance {tol}, measured: {battery:.1f} s wall ({statuses})")
         for key, ph in phases.items():
           print(
             f"    {key:13s} {ph['nworld']:5d} worlds {ph['steps']:6d} steps {ph['wall_s']:8.1f} s"
@@ -450,6 +457,15 @@ def main() -> None:
           entry["battery"][-1]["study_gpu_hours_at_best_rate"] = bound
           print(f"; at the best measured rate ({max(rates):,.0f} world-steps/s) the study would take {bound:.2f} GPU-hours", end="")
         print()
+      if whole and all(e in measured for e in PAPER_MODULI):
+        # each modulus at its own battery time, not every unit at the 2e5 Pa box's
+        hours = STUDY["objects"] * sum(measured[e] for e in PAPER_MODULI) / 3600.0
+        entry.setdefault("study_from_moduli", []).append(dict(
+          tolerance=tolerance, iterations=iterations, solver=solver, battery_s={f"{e:g}": measured[e] for e in PAPER_MODULI},
+          study_gpu_hours=hours))
+        print(f"  DefGraspSim study with each of the paper's moduli at its own battery time here"
+              f" ({', '.join(f'{e:g} Pa {measured[e]:.1f} s' for e in PAPER_MODULI)}): {hours:.2f} GPU-hours"
+              f" (goal <= {GOAL_GPU_HOURS:g}; batteries one after another)")
       for count in args.concurrent:
         entry.setdefault("concurrent", []).append(
           concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,

@@ -17,7 +17,8 @@
 #                                            # (default "scene 200 100 50"; scene = 1,000; CAPS_LIMIT=S, default 300)
 #   bash tools/gpu_session.sh paritycap      # parity as above at tolerance 1e-4 and iteration caps $PARITY_CAPS ("100 200")
 #   (BATTERY_ITERATIONS=100 runs the battery at that cap, BATTERY_SOLVER=newton with that solver,
-#    BATTERY_TIMESTEPS="scene 0.002" at each step in turn; PARITY_TIMESTEPS the same for paritycap's Warp runs)
+#    BATTERY_TIMESTEPS="scene 0.002" at each step in turn, BATTERY_YOUNG="2e4 2e5 2e6 2e9" at each modulus in
+#    turn (and the study from their own times); PARITY_TIMESTEPS the same for paritycap's Warp runs)
 #   bash tools/gpu_session.sh newton         # world-steps/s of the 300-node box, CG against Newton, tolerance 1e-4,
 #                                            # at $NEWTON_NWORLD worlds (default "64 512 2048")
 #   bash tools/gpu_session.sh paritynewton   # parity as above at tolerance 1e-4 with the Newton solver
@@ -128,7 +129,7 @@ for stage in "$@"; do
     # killed short of the 10-minute call limit so the log still comes back
     battery) run battery "${BATTERY_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 --grasps "${BATTERY_GRASPS:-50}" \
                --tolerance ${BATTERY_TOLERANCE:-1e-4} --iterations ${BATTERY_ITERATIONS:-scene} --solver ${BATTERY_SOLVER:-scene} --c-seconds 1 \
-               --timestep ${BATTERY_TIMESTEPS:-scene} \
+               --timestep ${BATTERY_TIMESTEPS:-scene} --young ${BATTERY_YOUNG:-2e5} \
                --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} --json "$OUT/battery.json" ;;
     ccd) run ccd "${CCD_LIMIT:-300}" tools/warp_ccd_repro.py --device cuda ;;
     streams) run streams 300 tools/bench_streams.py --unconditional ${STREAMS_ARGS:-} --json "$OUT/streams.json" ;;

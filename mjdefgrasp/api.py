@@ -336,15 +336,16 @@ def evaluate(
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   on_warp = unit_backends(backend, tests, materials, scene_config) == "warp"
   backend = "warp" if on_warp.any() else "mujoco"
+  # a mixed call's units on MuJoCo C (only "auto" splits a call)
+  on_c = [m for m, w in zip(materials, on_warp) if not w] if backend == "warp" else []
   if backend == "warp":  # refused before anything is written: a rigid object, no GPU
     from mjdefgrasp.backends import warp as warp_backend
 
     warp_backend.require_deformable(material)
     device = warp_backend.resolve_device(device)
   warp_solver = check_warp_options(warp_tolerance, warp_iterations, warp_solver)
-  if backend == "warp" and not on_warp.all():
-    stiff = [f"{m.young:g}" for m, w in zip(materials, on_warp) if not w]
-    notice(f"--backend auto: E = {', '.join(stiff)} Pa run on MuJoCo C (stiff, E >= {scene_config.newton_min_young:g} Pa:"
+  if on_c:
+    notice(f"--backend auto: E = {', '.join(f'{m.young:g}' for m in on_c)} Pa run on MuJoCo C (stiff, E >= {scene_config.newton_min_young:g} Pa:"
            " Warp's CG did not hold MuJoCo C's pickups there, its Newton is 20-30 x slower; --backend warp keeps them on the GPU)")
   unused = [name for name, value in (("tolerance", warp_tolerance), ("iterations", warp_iterations),
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]
@@ -370,8 +371,8 @@ def evaluate(
     "mesh": hashlib.sha256(np.ascontiguousarray(obj.tet.nodes).tobytes()).hexdigest(),
     "node_mass": NODE_MASS_MODEL,
   }
-  if backend == "warp" and not on_warp.all():  # only for a mixed run, so earlier runs' hashes still resume
-    config["mujoco_units"] = [m.young for m, w in zip(materials, on_warp) if not w]
+  if on_c:  # only for a mixed run, so earlier runs' hashes still resume
+    config["mujoco_units"] = [m.young for m in on_c]
   if backend == "warp":
     from mjdefgrasp.backends import warp as warp_backend
 

@@ -390,14 +390,17 @@ def main() -> None:
       )
     if fit_nworld is not None:
       fit_check(fit_nworld)
+    unit_models = {scene.material.young: wgm}  # E [Pa] -> its prepared box, each settled once for every setting
     for tolerance, iterations, solver in settings if args.grasps and name in args.battery_objects else []:
       tol = setting_label(tolerance, iterations, solver)
       poses = grasp_poses(args.grasps, np.random.default_rng(7))
       units = STUDY["objects"] * STUDY["moduli"]
       measured = {}  # E [Pa] -> the single battery's wall time [s] at this setting
       for young in args.young if not args.no_single_battery else []:
-        unit_wgm = wgm if young == 2e5 else warp_backend.prepare(
-          box_scene(counts, folder / f"young{young:g}", young=young, config=config), ProtocolConfig())
+        if young not in unit_models:
+          unit_models[young] = warp_backend.prepare(
+            box_scene(counts, folder / f"young{young:g}", young=young, config=config), ProtocolConfig())
+        unit_wgm = unit_models[young]
         started = time.perf_counter()
 
         def batch_ended(batch: str, report, started=started) -> None:  # printed as it happens: a run cut by a time limit keeps them

@@ -12,6 +12,7 @@ import pathlib
 import platform
 import sys
 import tempfile
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -294,6 +295,7 @@ def evaluate(
   warp_tolerance: float | None = None,
   warp_iterations: int | None = None,
   warp_solver: str | None = None,
+  warp_shared_moduli: bool = True,
   progress: bool = True,
 ) -> pd.DataFrame:
   """Evaluates grasps on an object for each Young's modulus and returns the results table.
@@ -325,6 +327,9 @@ def evaluate(
     warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, as on
       MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there on). Both
       minimize the same convex problem; Newton takes far fewer iterations.
+    warp_shared_moduli: on Warp, the soft moduli's grasps as worlds of one batch per phase, each
+      unit's worlds scaled to its modulus (backends.warp_moduli: exact in exact arithmetic);
+      False: one battery per modulus, side by side.
   Returns:
     One row per (E, grasp) with schema.TABLE_COLUMNS.
   """
@@ -373,6 +378,12 @@ def evaluate(
   }
   if on_c:  # only for a mixed run, so earlier runs' hashes still resume
     config["mujoco_units"] = [m.young for m in on_c]
+  warp_groups = warp_unit_groups(
+    [unit_name(obj.name, m.young) for m, w in zip(materials, on_warp) if w], [m for m, w in zip(materials, on_warp) if w],
+    scene_config, shared=warp_shared_moduli,
+  )
+  if any(len(group) > 1 for group in warp_groups):  # only then, so earlier runs' hashes still resume
+    config["warp_shared_moduli"] = [len(group) for group in warp_groups]
   if backend == "warp":
     from mjdefgrasp.backends import warp as warp_backend
 
@@ -402,7 +413,7 @@ def evaluate(
     _evaluate_on_warp(
       [t for t in tasks if t[0] in warp_units], scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device,
       store, progress, total, n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations,
-      solver=warp_solver,
+      solver=warp_solver, groups=warp_groups,
     )
     tasks = [t for t in tasks if t[0] not in warp_units]
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
@@ -486,36 +497,55 @@ _PICKUP_METRICS = ("pickup_success", "stress_max", "deformation_max", "strain_en
 _PICKUP_ARRAYS = ("positions_under_gravity", "stresses_under_gravity", "se_under_gravity", "gripper_positions_under_gravity")
 
 
+def warp_unit_groups(units: Sequence[str], materials: Sequence[Material], scene_config: SceneConfig, *, shared: bool) -> list[list[str]]:
+  """The units whose grasps share each MuJoCo Warp batch (backends.warp_moduli): with `shared`,
+  every soft unit in one group and each stiff one (scene.build.is_stiff: the scene runs Newton
+  there, which a batch cannot mix with CG) in one of its own; else one unit per group."""
+  if not shared:
+    return [[u] for u in units]
+  soft = [u for u, m in zip(units, materials) if not is_stiff(m, scene_config)]
+  stiff = [[u] for u, m in zip(units, materials) if is_stiff(m, scene_config)]
+  return ([soft] if soft else []) + stiff
+
+
 def _evaluate_on_warp(
   tasks, scenes, grasp_set, by_unit, obj_name, protocol, dynamic, tests, device, store, progress, total, n_nodes,
-  n_elements, *, tolerance: float | None, iterations: int | None, solver: str | None,
+  n_elements, *, tolerance: float | None, iterations: int | None, solver: str | None, groups: list[list[str]],
 ) -> None:
-  """Every pending grasp of an (object, E) as one batch of worlds on MuJoCo Warp, then each
-  dynamic test's grasps × 16 directions as one batch (backends.warp_dynamic.battery_steps). The
-  (object, E) batteries of the call run side by side (warp.run_concurrently): one battery's
-  batches of 50 to a few hundred worlds leave a large card mostly idle. Each unit's grasps are
-  saved as its battery ends, so a killed run keeps the units that finished. device: as
-  evaluate resolved it (warp.resolve_device)."""
+  """Every pending grasp of a group of units (warp_unit_groups: the soft moduli of the object) as
+  one batch of worlds on MuJoCo Warp, each unit's worlds scaled to its modulus (backends.
+  warp_moduli), then each dynamic test's grasps × 16 directions as one batch (backends.
+  warp_dynamic.battery_steps). The groups' batteries run side by side (warp.run_concurrently):
+  one battery's batches of 50 to a few hundred worlds leave a large card mostly idle. Each
+  group's grasps are saved as its battery ends, so a killed run keeps the groups that finished.
+  device: as evaluate resolved it (warp.resolve_device)."""
   from mjdefgrasp.backends import warp as warp_backend
   from mjdefgrasp.backends import warp_dynamic
+  from mjdefgrasp.backends import warp_moduli
 
-  units = list(dict.fromkeys(u for u, _ in tasks))
-  ids = {unit: [i for u, i in tasks if u == unit] for unit in units}
-  prepared = {unit: warp_backend.prepare(scenes[unit], protocol) for unit in units}
+  pending = list(dict.fromkeys(u for u, _ in tasks))
+  ids = {unit: [i for u, i in tasks if u == unit] for unit in pending}
+  groups = [[u for u in group if u in ids] for group in groups]
+  groups = [group for group in groups if group]
+  prepared = {unit: warp_backend.prepare(scenes[unit], protocol) for unit in pending}
+  # world w of group k's batch: grasp grasp_ids[k][w] of unit world_units[k][w]
+  world_units = [[u for u in group for _ in ids[u]] for group in groups]
+  grasp_ids = [[i for u in group for i in ids[u]] for group in groups]
   batteries = [
     warp_dynamic.battery_steps(
-      prepared[unit], grasp_set.poses[ids[unit]], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
+      warp_moduli.Members.stacked([prepared[u] for u in group], [len(ids[u]) for u in group]) if len(group) > 1
+      else prepared[group[0]],
+      grasp_set.poses[grasp_ids[k]], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
       device=device, tolerance=tolerance, iterations=iterations, solver=solver,
-      progress=progress and len(units) == 1,  # the batches' bars of concurrent units would interleave
+      progress=progress and len(groups) == 1,  # the batches' bars of concurrent groups would interleave
     )
-    for unit in units
+    for k, group in enumerate(groups)
   ]
   with _progress(total, total - len(tasks), progress, f"{obj_name} grasps (warp, {device})") as bar:
 
     def save(k: int, battery) -> None:
-      unit = units[k]
       results, runs, _ = battery
-      for j, (grasp_id, result) in enumerate(zip(ids[unit], results)):
+      for j, (unit, grasp_id, result) in enumerate(zip(world_units[k], grasp_ids[k], results)):
         if Test.PICKUP not in tests:
           for name in _PICKUP_METRICS:
             setattr(result, name, np.nan)

@@ -14,7 +14,9 @@ Measures, in one run:
     DefGraspSim's study (34 objects × 50 grasps × 4 moduli × 4 tests) in GPU-hours;
   * whether 50 grasps × 16 directions of the ~2,000-node object fit in GPU memory;
   * with --concurrent K, the wall time of K such batteries at once (warp.run_concurrently: one
-    CUDA stream each; the box at the paper's moduli in turn), and the study at that rate.
+    CUDA stream each; the box at the paper's moduli in turn), and the study at that rate;
+  * with --shared K, the box at K of the paper's soft moduli as one battery whose every batch holds
+    all of their grasps (backends.warp_moduli), and the study at that rate.
 
 Usage: python tools/bench_warp.py [--json out.json] [--quick]
 """
@@ -64,12 +66,15 @@ except ImportError as missing:
 from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
+from mjdefgrasp.backends import warp_moduli  # noqa: E402
 from mjdefgrasp.material import PAPER_MODULI, Material  # noqa: E402
 from mjdefgrasp.mesh import io  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import SceneConfig, build_scene  # noqa: E402
 from mjdefgrasp.tetra.tetmesh import structured_box  # noqa: E402
+
+SOFT_MODULI = tuple(e for e in PAPER_MODULI if e < SceneConfig().newton_min_young)  # those a batch can share
 
 
 def box_scene(counts: tuple[int, int, int], folder: pathlib.Path, young: float = 2e5, *, config: SceneConfig = SceneConfig()):
@@ -238,15 +243,20 @@ def status_counts(results) -> dict[str, int]:
 
 def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tests: frozenset[str], tolerance,
                          iterations, solver, device: str, label: str, units: int, graph_conditional: bool | None = None,
-                         chunk_steps: int = 50, config: SceneConfig = SceneConfig()) -> dict:
+                         chunk_steps: int = 50, config: SceneConfig = SceneConfig(), shared: bool = False) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
   repeated modulus is another unit to the card); their wall time and the study at that rate.
   graph_conditional, chunk_steps: as warp_dynamic.battery_steps takes them; config: the scene
-  settings of the single battery they are compared with (its --timestep)."""
+  settings of the single battery they are compared with (its --timestep). shared: the `count`
+  moduli (distinct, soft) as worlds of one battery instead (warp_moduli: every batch holds all
+  of their grasps, each modulus's worlds scaled to it)."""
   prepared = []
   for k in range(count):
     scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)], config=config)
     prepared.append(warp_backend.prepare(scene, ProtocolConfig()))
+  if shared:
+    prepared = [warp_moduli.Members.stacked(prepared, [len(poses)] * count)]
+    poses = np.tile(poses, (count, 1))
   started = time.perf_counter()
   ends = []
 
@@ -269,11 +279,12 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
   hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
   loop_form = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
-  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses)} grasps at once ({loop_form}, chunks of {chunk_steps} steps),"
+  how = "in one shared batch per phase" if shared else "at once"
+  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses) // (count if shared else 1)} grasps {how} ({loop_form}, chunks of {chunk_steps} steps),"
         f" Warp solver tolerance {label}: {wall:.1f} s wall,"
         f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
         + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g}; {UNTIMED})" if hours is not None else ""))
-  return dict(batteries=count, grasps=len(poses), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
+  return dict(batteries=count, shared=shared, grasps=len(poses) // (count if shared else 1), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
               graph_conditional=graph_conditional, chunk_steps=chunk_steps,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
 
@@ -307,6 +318,9 @@ def main() -> None:
                            " paper's moduli the study is projected from their own times")
   parser.add_argument("--concurrent", type=int, nargs="+", default=[], metavar="K",
                       help="also run K batteries at once, each K given (the box at the paper's moduli in turn)")
+  parser.add_argument("--shared", type=int, nargs="+", default=[], metavar="K",
+                      help="also run the box at K of the paper's soft moduli (2e4, 2e5, 2e6 Pa) as one battery, each K given:"
+                           " every batch holds all K moduli's grasps, each modulus's worlds scaled to it (backends.warp_moduli)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
                       help="tests of the battery runs (default all four; the study is projected only then)")
   parser.add_argument("--concurrent-unconditional", action="store_true",
@@ -324,8 +338,10 @@ def main() -> None:
     args.nworld, args.objects, args.grasps = [1, 64], ["box300"], 0
   battery_tests = frozenset(args.battery_tests)
   whole = battery_tests == warp_dynamic.TESTS  # the study is projected from whole batteries only
-  if args.no_single_battery and not args.concurrent:
-    _fail("--no-single-battery runs only the --concurrent batteries; give --concurrent K")
+  if args.no_single_battery and not (args.concurrent or args.shared):
+    _fail("--no-single-battery runs only the --concurrent or --shared batteries; give --concurrent K or --shared K")
+  if any(not 2 <= k <= len(SOFT_MODULI) for k in args.shared):
+    _fail(f"--shared K takes 2 to {len(SOFT_MODULI)} of the paper's soft moduli")
   for n in (args.steps, args.warmup, args.concurrent_chunk_steps):
     if n % warp_backend.CHECK_EVERY:
       _fail(f"--steps, --warmup and --concurrent-chunk-steps must be multiples of {warp_backend.CHECK_EVERY}")
@@ -475,6 +491,11 @@ def main() -> None:
                                solver=solver, device=args.device, label=tol, units=units,
                                graph_conditional=False if args.concurrent_unconditional else None,
                                chunk_steps=args.concurrent_chunk_steps, config=config)
+        )
+      for count in args.shared:
+        entry.setdefault("shared", []).append(
+          concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
+                               solver=solver, device=args.device, label=tol, units=units, config=config, shared=True)
         )
     out["objects"][name if timestep is None else f"{name}@{timestep:g}s"] = entry
   if args.json:

@@ -50,6 +50,15 @@
 #                                            # defaults (tools/profile_step.py; PROFILE_ARGS adds its options)
 #   bash tools/gpu_session.sh capture        # a 50-grasp pickup batch (0.5 s hold, 2 ms, cap 50) with every step uncaptured
 #                                            # against the backend's graphs (tools/bench_capture.py; CAPTURE_ARGS adds options)
+#   bash tools/gpu_session.sh shared         # the 2e5 Pa battery alone, then 2e4, 2e5 and 2e6 Pa as $SHARED_CONCURRENT (3)
+#                                            # batteries side by side, then as one battery whose batches hold all three
+#                                            # moduli's grasps (backends.warp_moduli); 2 ms, tolerance 1e-4, cap
+#                                            # $BATTERY_ITERATIONS (50); SHARED_ARGS adds options (e.g. --no-single-battery)
+#   bash tools/gpu_session.sh cmoduli        # MuJoCo C's pickup table of the prism's 50 grasps at 2e4, 2e5 and 2e6 Pa on
+#                                            # $C_JOBS (12) CPU cores, into .parity/prism50_soft (resumes; run it in the
+#                                            # background beside a GPU stage: `bash tools/gpu_session.sh cmoduli &`)
+#   bash tools/gpu_session.sh paritymoduli   # the prism's pickup parity at those moduli against that table: Warp with the
+#                                            # three moduli in one shared batch, then one battery each (2 ms, 1e-4, cap 50)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -69,7 +78,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|shared|cmoduli|paritymoduli|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -148,6 +157,23 @@ for stage in "$@"; do
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \
                   --c-seconds 1 --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} \
                   $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) ${CONCURRENT_ARGS:-} --json "$OUT/concurrent.json" ;;
+    shared) run shared "${SHARED_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
+              --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-50} --timestep ${BATTERY_TIMESTEPS:-0.002} \
+              --concurrent ${SHARED_CONCURRENT:-3} --shared ${SHARED:-3} --c-seconds 1 \
+              --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} ${SHARED_ARGS:-} --json "$OUT/shared.json" ;;
+    cmoduli)
+      run cmoduli "${C_LIMIT:-570}" tools/parity_warp.py --young 2e4 2e5 2e6 --grasps 50 --tests pickup --c-dir .parity/prism50_soft \
+        --c-only --jobs "${C_JOBS:-12}"
+      [ -f .parity/prism50_soft/c/results.parquet ] && cp .parity/prism50_soft/c/results.parquet "$OUT/cmoduli.parquet" ;;
+    paritymoduli)
+      for form in "" --warp-separate-moduli; do
+        run "paritymoduli${form:+_separate}" "${PARITY_LIMIT:-280}" tools/parity_warp.py --young 2e4 2e5 2e6 --grasps 50 --tests pickup \
+          --c-dir .parity/prism50_soft --c-table --warp-tolerance 1e-4 --warp-iterations ${PARITY_CAPS:-50} \
+          --warp-timestep ${PARITY_TIMESTEPS:-0.002} $form --json "$OUT/paritymoduli${form:+_separate}.json"
+      done
+      for table in .parity/prism50_soft/w_*/results.parquet; do
+        [ -f "$table" ] && cp "$table" "$OUT/paritymoduli_$(basename "$(dirname "$table")").parquet"
+      done ;;
     *) echo "gpu_session.sh: unknown stage $stage" >&2; exit 2 ;;
   esac
 done

@@ -6,7 +6,7 @@ difference of the continuous metrics and features over the grasps both backends 
 ≤ 10 %), per column and over all columns.
 
 Usage (GPU machine; --device cpu for a functional check on any machine):
-  PYTHONPATH=. python tools/parity_warp.py [--object prism] [--young 2e5] [--grasps 50]
+  PYTHONPATH=. python tools/parity_warp.py [--object prism] [--young 2e5 [2e6 ...]] [--grasps 50]
       [--tests pickup] [--device cuda] [--jobs N] [--json out.json]
       [--iterations N] [--hold-time S]     (a low cap and short hold: a quick CPU check)
       [--timestep S]                        (both runs at this simulation step [s])
@@ -15,6 +15,7 @@ Usage (GPU machine; --device cpu for a functional check on any machine):
       [--warp-timestep scene 0.002]         (and per simulation step [s] of the Warp scene; C keeps the scene's)
       [--c-tolerance 1e-4]                  (also C at this tolerance, against C at the scene's)
       [--c-dir DIR [--c-only | --c-table | --warp-only]]  (C run first, elsewhere, or beside: see below)
+      [--warp-separate-moduli]              (several --young: one Warp battery per modulus, not one shared batch)
   python tools/parity_warp.py --compare C_TABLE WARP_TABLE   (two saved results.parquet, same grasps:
                                         the criteria again, simulating nothing)
 
@@ -27,6 +28,10 @@ unchanged it resumes every finished C grasp instead of re-simulating, so only th
 the same grasps at the same E. `--warp-only` runs only the Warp side on DIR/grasps.npy, into
 DIR/w_<setting>/, while C runs beside it (another process on the same machine); `--compare` then
 takes the two tables.
+
+With several moduli, each run is one `evaluate` call of all of them: on Warp their grasps share
+each batch, every modulus's worlds scaled to it (backends.warp_moduli), unless
+`--warp-separate-moduli`. The criteria are printed over all of the moduli's grasps and per modulus.
 """
 
 from __future__ import annotations
@@ -71,7 +76,7 @@ def relative_differences(c: np.ndarray, w: np.ndarray) -> np.ndarray:
   return np.abs(c[both] - w[both]) / np.maximum(np.maximum(np.abs(c[both]), np.abs(w[both])), floor)
 
 
-def read_c_table(table: pathlib.Path, grasp_file: pathlib.Path, *, young: float):
+def read_c_table(table: pathlib.Path, grasp_file: pathlib.Path, *, young: tuple[float, ...]):
   """MuJoCo C's results table from an earlier run, checked to hold this comparison's grasps at
   this E (the device call that runs the Warp side cannot carry the run's per-grasp files)."""
   import pandas as pd
@@ -80,13 +85,32 @@ def read_c_table(table: pathlib.Path, grasp_file: pathlib.Path, *, young: float)
 
   if not table.is_file():
     sys.exit(f"parity_warp: {table} does not exist (run --c-only first)")
-  c = pd.read_parquet(table).sort_values("grasp_id").reset_index(drop=True)
+  c = in_order(pd.read_parquet(table))
   poses = load_grasps(grasp_file).poses
-  if len(c) != len(poses) or not np.allclose(c[["px", "py", "pz", "qw", "qx", "qy", "qz"]].to_numpy(), poses, atol=1e-12):
-    sys.exit(f"parity_warp: {table} holds other grasps than {grasp_file}")
-  if not np.allclose(c.young.to_numpy(), young):
-    sys.exit(f"parity_warp: {table} was run at E = {c.young.iloc[0]:g} Pa, not {young:g}")
+  if sorted(set(c.young.tolist())) != sorted(young) or len(c) != len(poses) * len(young):
+    sys.exit(f"parity_warp: {table} was run at E = {sorted(set(c.young.tolist()))} Pa, not {sorted(young)}")
+  for _, rows in c.groupby("young"):
+    if not np.allclose(rows[["px", "py", "pz", "qw", "qx", "qy", "qz"]].to_numpy(), poses, atol=1e-12):
+      sys.exit(f"parity_warp: {table} holds other grasps than {grasp_file}")
   return c
+
+
+def in_order(table):
+  """A results table sorted by (young, grasp_id): two tables of the same grasps and moduli align."""
+  return table.sort_values(["young", "grasp_id"]).reset_index(drop=True)
+
+
+def compare_moduli(c, w) -> dict:
+  """compare() over all rows, and with several moduli also per modulus (under "per_modulus")."""
+  c, w = in_order(c), in_order(w)
+  if len(c) != len(w) or not (np.array_equal(c.grasp_id.to_numpy(), w.grasp_id.to_numpy())
+                              and np.allclose(c.young.to_numpy(), w.young.to_numpy())):
+    sys.exit("parity_warp: the two tables do not hold the same grasps at the same moduli")
+  row = compare(c, w)
+  moduli = sorted(set(c.young.tolist()))
+  if len(moduli) > 1:
+    row["per_modulus"] = {e: compare(c[c.young == e].reset_index(drop=True), w[w.young == e].reset_index(drop=True)) for e in moduli}
+  return row
 
 
 def _tolerance(text: str) -> float | None:
@@ -106,7 +130,7 @@ def _iterations(text: str) -> int | None:
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--object", default="prism")
-  parser.add_argument("--young", type=float, default=2e5)
+  parser.add_argument("--young", type=float, nargs="+", default=[2e5], help="Young's modulus or moduli [Pa] (default 2e5)")
   parser.add_argument("--grasps", type=int, default=50)
   parser.add_argument("--tests", default="pickup", help="tests of both runs (default pickup)")
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
@@ -132,6 +156,8 @@ def main() -> None:
                            " 'scene' = the scene's (default)")
   parser.add_argument("--c-tolerance", type=float, default=None,
                       help="also run MuJoCo C at this solver tolerance and compare it with C at the scene's")
+  parser.add_argument("--warp-separate-moduli", action="store_true",
+                      help="with several --young, one Warp battery per modulus instead of one shared batch")
   parser.add_argument("--c-only", action="store_true", help="run the MuJoCo C side only (into --c-dir)")
   parser.add_argument("--warp-only", action="store_true",
                       help="run the Warp side only, on --c-dir's grasps.npy, into --c-dir (C may be running beside it)")
@@ -144,9 +170,7 @@ def main() -> None:
     import pandas as pd
 
     c, w = (pd.read_parquet(table) for table in args.compare)
-    if len(c) != len(w) or not np.array_equal(c.grasp_id.to_numpy(), w.grasp_id.to_numpy()):
-      parser.error("--compare: the two tables do not hold the same grasps in the same order")
-    print_row(compare(c, w))
+    print_row(compare_moduli(c, w))
     return
   if (args.c_only or args.c_table or args.warp_only) and args.c_dir is None:
     parser.error("--c-only, --c-table and --warp-only need --c-dir")
@@ -162,7 +186,8 @@ def main() -> None:
       obj = load_object(args.object, tetra=TetraConfig())
       save_grasps(grasp_candidates(obj, grasps=args.grasps, friction=Material().friction, seed=args.seed), grasp_file)
     grasps = grasp_file
-  common = dict(young=args.young, grasps=grasps, tests=args.tests, seed=args.seed, progress=True)
+  young = tuple(args.young)
+  common = dict(young=young if len(young) > 1 else young[0], grasps=grasps, tests=args.tests, seed=args.seed, progress=True)
   scene = SceneConfig() if args.iterations is None else SceneConfig(iterations=args.iterations)
   common["scene_config"] = scene.with_timestep(args.timestep)  # the default SceneConfig() hashes as evaluate's own
   if args.hold_time is not None:
@@ -172,7 +197,7 @@ def main() -> None:
   if args.warp_only:
     c = None
   elif args.c_table:
-    c = read_c_table(folder / "c" / "results.parquet", grasps, young=args.young)
+    c = read_c_table(folder / "c" / "results.parquet", grasps, young=young)
   else:
     c = evaluate(args.object, out=folder / "c", backend="mujoco", jobs=args.jobs, **common)
   c_wall = time.perf_counter() - started
@@ -180,7 +205,7 @@ def main() -> None:
     scene = dataclasses.replace(common["scene_config"], tolerance=args.c_tolerance)
     looser = evaluate(args.object, out=folder / f"c_tol{args.c_tolerance:g}", backend="mujoco", jobs=args.jobs,
                       **{**common, "scene_config": scene})
-    row = compare(c, looser)
+    row = compare_moduli(c, looser)
     print(f"\nMuJoCo C at solver tolerance {args.c_tolerance:g} against C at the scene's:"
           f" same pickup_success {100 * row['same_pickup_success']:.0f} %,"
           f" median relative difference {100 * row['median_relative']:.2f} %")
@@ -189,7 +214,9 @@ def main() -> None:
     print(f"MuJoCo C: {len(c)} grasps in {c_wall:.0f} s into {folder / 'c'}")
     return
   c_where = "not run here (--warp-only)" if c is None else f"resumed from {folder / 'c'} (simulated earlier, elsewhere)" if c_reused else f"{c_wall:.1f} s on {args.jobs} processes"
-  print(f"\n{args.object} E={args.young:g} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
+  shared = len(young) > 1 and not args.warp_separate_moduli
+  moduli_text = ", ".join(f"{e:g}" for e in young) + (" (Warp: one shared batch)" if shared else "")
+  print(f"\n{args.object} E={moduli_text} Pa, {args.grasps} grasps, tests {args.tests}, Warp on {args.device}; MuJoCo C {c_where}")
   runs = []
   settings = [(t, n, m, h) for t in args.warp_tolerance for n in args.warp_iterations for m in args.warp_solver
               for h in args.warp_timestep]
@@ -199,9 +226,10 @@ def main() -> None:
     label = (tol_text + ("" if cap is None else f"_it{cap}") + ("" if solver is None else f"_{solver}")
              + ("" if timestep is None else f"_dt{timestep:g}"))
     warp_common = {**common, "scene_config": common["scene_config"].with_timestep(timestep)}
+    label += "_separate" if len(young) > 1 and args.warp_separate_moduli else ""
     w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
-                 warp_iterations=cap, warp_solver=solver, **warp_common)
-    row = compare(c, w) if c is not None else dict(statuses_warp=w.status.value_counts().to_dict(), table=str(folder / f"w_{label}"))
+                 warp_iterations=cap, warp_solver=solver, warp_shared_moduli=not args.warp_separate_moduli, **warp_common)
+    row = compare_moduli(c, w) if c is not None else dict(statuses_warp=w.status.value_counts().to_dict(), table=str(folder / f"w_{label}"))
     row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_timestep=timestep,
                warp_wall_s=time.perf_counter() - started)
     runs.append(row)
@@ -216,7 +244,7 @@ def main() -> None:
       print_row(row)
     if args.json:  # after each run, so a run cut short keeps the ones before
       args.json.write_text(json.dumps(dict(
-        object=args.object, young=args.young, grasps=args.grasps, tests=args.tests, device=args.device,
+        object=args.object, young=list(young), shared_batch=shared, grasps=args.grasps, tests=args.tests, device=args.device,
         c_wall_s=None if c_reused or c is None else c_wall, c_reused=c_reused, runs=runs,
       ), indent=2, default=float))
       print(f"wrote {args.json}")
@@ -231,6 +259,10 @@ def print_row(row: dict) -> None:
           f" Warp {grasp['status_warp']} (pickup_slip {grasp['pickup_slip_warp']:.3g} m) {grasp['failure_reason_warp'] or ''}")
   print_columns(row)
   print(f"  all columns: median relative difference {100 * row['median_relative']:.2f} % (goal <= {100 * GOAL_MEDIAN_RELATIVE:.0f} %)")
+  for young, part in row.get("per_modulus", {}).items():
+    print(f"  E = {young:g} Pa: same pickup_success {100 * part['same_pickup_success']:.0f} %,"
+          f" median relative difference {100 * part['median_relative']:.2f} %; statuses C {part['statuses_c']},"
+          f" Warp {part['statuses_warp']}")
 
 
 def print_columns(row: dict) -> None:

@@ -38,6 +38,7 @@ import enum
 import functools
 import inspect
 import math
+import operator
 import time as wallclock
 from collections.abc import Callable, Generator, Sequence
 
@@ -51,6 +52,7 @@ from mujoco_warp._src.types import ContactType, OverflowType
 from mjdefgrasp.backends import mujoco_c
 from mjdefgrasp.backends import warp_kernels as kernels
 from mjdefgrasp.backends import warp_init
+from mjdefgrasp.backends import warp_moduli
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
 from mjdefgrasp.errors import InputError, SimulationError
@@ -549,7 +551,7 @@ def run_pickup_batch(
 
 
 def pickup_batch_steps(
-  scene: Scene | WarpGraspModel,
+  scene: Scene | WarpGraspModel | warp_moduli.Members,
   poses_mesh: np.ndarray,
   protocol: ProtocolConfig = ProtocolConfig(),
   *,
@@ -569,6 +571,10 @@ def pickup_batch_steps(
 ) -> Generator[None, None, BatchOutcome]:
   """Squeeze + pickup of every pose as worlds of one batch (run_pickup_batch), with its BatchReport;
   `sizes` overrides the derived buffer sizes.
+
+  scene: one (object, E), or warp_moduli.Members: several moduli of one object, world w a grasp of
+  unit `of_world[w]` (poses_mesh[w] its pose), the batch running the reference unit's model with
+  the others' worlds scaled (warp_moduli); each world's result is its own unit's.
 
   chunk_steps: steps between host checks (a multiple of CHECK_EVERY); capture_graph: run every
   chunk after the first as a graph (ChunkGraphs: a CUDA graph, or Warp's recording of the
@@ -598,20 +604,23 @@ def pickup_batch_steps(
   if chunk_steps <= 0 or chunk_steps % CHECK_EVERY:
     raise InputError(f"chunk_steps must be a positive multiple of {CHECK_EVERY}, got {chunk_steps}")
   device = resolve_device(device)
-  wgm = scene if isinstance(scene, WarpGraspModel) else prepare(scene, protocol)
-  if wgm.grasp.protocol != protocol:
+  members = as_members(scene, protocol, len(poses))
+  wgm = members.reference_unit
+  if any(u.grasp.protocol != protocol for u in members.units):
     raise InputError("the prepared model was settled under a different protocol")
-  sizes = sizes or buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  sizes = sizes or buffer_sizes(wgm.model, settled_contacts=max(u.settled_contacts for u in members.units))
   started = wallclock.perf_counter()
   reruns = []
   bar = progress_bar(progress, len(poses))
   for _ in range(MAX_RERUNS + 1):
     advance(bar, 0)
-    overflow = _seed_overflow(wgm.settled, sizes)  # put_data refuses a seed beyond the buffers
+    # put_data refuses a seed beyond the buffers
+    overflow = functools.reduce(operator.or_, (_seed_overflow(u.settled, sizes) for u in members.units))
     if not overflow:
       batch = _Batch(
         wgm, poses, sizes, iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=fork_delay,
         capture_squeezed=capture_squeezed, resume=resume, hold_time=hold_time, graph_conditional=graph_conditional,
+        members=members,
       )
       overflow = yield from batch.run(
         chunk_steps=chunk_steps, capture_graph=capture_graph, bar=bar,
@@ -630,7 +639,7 @@ def pickup_batch_steps(
     bar.close()
   wall = wallclock.perf_counter() - started
   host = batch.host_arrays()
-  results = [_result(wgm, host, w, wall / len(poses)) for w in range(len(poses))]
+  results = [_result(members.unit(w), host, w, wall / len(poses)) for w in range(len(poses))]
   report = BatchReport(
     nworld=len(poses),
     device=device,
@@ -645,7 +654,7 @@ def pickup_batch_steps(
   )
   forks = fork_states = None
   if fork_delay is not None:
-    forks = [_fork(wgm, host, w) for w in range(len(poses))]
+    forks = [_fork(members.unit(w), host, w) for w in range(len(poses))]
     fork_states = DeviceStates(
       rows={name: batch.fork[name] for name in STATE_ROWS}, time=batch.fork["snap"]["time"], device=device,
     )
@@ -654,6 +663,17 @@ def pickup_batch_steps(
 
 
 simulate_pickup_batch = driven(pickup_batch_steps)
+
+
+def as_members(scene: Scene | WarpGraspModel | warp_moduli.Members, protocol: ProtocolConfig, nworld: int) -> warp_moduli.Members:
+  """The units of a batch of `nworld` worlds: `scene` itself when it is Members (checked to have
+  one unit per world), else one unit, prepared from a Scene where needed."""
+  if isinstance(scene, warp_moduli.Members):
+    if scene.nworld != nworld:
+      raise InputError(f"the batch's members name {scene.nworld} worlds for {nworld} poses")
+    return scene
+  wgm = scene if isinstance(scene, WarpGraspModel) else prepare(scene, protocol)
+  return warp_moduli.Members.single(wgm, nworld)
 
 
 def _squeezed(host: dict, capacity: int) -> Squeezed:
@@ -794,10 +814,16 @@ class HandDrive:
   target: the controller's per-world set points (pos, quat, linvel, angvel, linacc, angacc),
   written by the batch; contacts: per world and finger, closing-axis force [N], count, point sum
   [m], deepest contact depth [m], and whether the object touches the platform, rewritten by sense().
+  force_scale: 1 / s per world of a batch of several moduli (warp_moduli.Members.force_scale):
+  the sensed forces are given in the unscaled world's newtons (None: a batch of one modulus).
   """
 
-  def __init__(self, model: mujoco.MjModel, gm: mujoco_c.GraspModel, nworld: int, pose_world: np.ndarray | None = None):
+  def __init__(
+    self, model: mujoco.MjModel, gm: mujoco_c.GraspModel, nworld: int, pose_world: np.ndarray | None = None, *,
+    force_scale: wp.array | None = None,
+  ):
     ids = self.ids = gm.hand
+    self.force_scale = force_scale
     self.nworld, self.flex_id, self.platform_geom = nworld, gm.flex_id, gm.platform_geom
     gains = control.HandGains.for_timestep(float(model.opt.timestep))
     self.gains = (
@@ -856,6 +882,7 @@ class HandDrive:
       ],
       outputs=[c["force"], c["count"], c["point_sum"], c["depth"], c["on_platform"]],
     )
+    warp_moduli.unscale_forces(c["force"], self.force_scale)
 
 
 class SolverTally:
@@ -905,30 +932,36 @@ class _Batch:
     self, wgm: WarpGraspModel, poses_mesh: np.ndarray, sizes: BufferSizes, *, iterations: int | None = None,
     tolerance: float | None = None, solver: SolverMethod | str | None = None, fork_delay: float | None = None,
     capture_squeezed: bool = False, resume: Resume | None = None, hold_time: float | None = None,
-    graph_conditional: bool | None = None,
+    graph_conditional: bool | None = None, members: warp_moduli.Members | None = None,
   ):
     gm, model = wgm.grasp, with_solver(wgm.model, solver)
     ids = gm.hand
     self.wgm, self.sizes = wgm, sizes
     n = self.nworld = len(poses_mesh)
+    self.members = members = members or warp_moduli.Members.single(wgm, n)
+    if members.nworld != n or members.reference_unit is not wgm:
+      raise InputError("a batch's members must name one unit per world and run the reference unit's model")
     self.m = put_warp_model(model)
     set_solver_options(self.m, iterations=iterations, tolerance=tolerance, graph_conditional=graph_conditional)
+    members.install(self.m, model)
     warp_passive.install_warp_passive(self.m, model, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = install_contact_filter(self.m, n)
     self.d = put_batch(model, wgm.settled, n, sizes)
     poses_world = poses_mesh.copy()
     poses_world[:, :3] += gm.offset
     self.poses_world = poses_world
-    qpos = np.tile(wgm.settled.qpos, (n, 1))
-    qvel = np.tile(wgm.settled.qvel, (n, 1))
+    # each world starts from its own unit's settled object (its modulus sags it differently)
+    seeds = {name: np.stack([getattr(u.settled, name) for u in members.units])[members.of_world] for name in STATE_ROWS}
+    qpos, qvel = seeds["qpos"], seeds["qvel"]
     qpos[:, ids.free_qpos : ids.free_qpos + 7] = poses_world
     qvel[:, ids.free_dof : ids.free_dof + 6] = 0.0
     qpos[:, ids.finger_qpos] = FRANKA.max_travel  # fully open
     qvel[:, ids.finger_dofs] = 0.0
     self.resume = resume
     if resume is None:
-      self.d.qpos.assign(qpos.astype(np.float32))
-      self.d.qvel.assign(qvel.astype(np.float32))
+      for name, rows in seeds.items():
+        if getattr(self.d, name).shape[1]:
+          getattr(self.d, name).assign(rows.astype(np.float32))
     else:
       for name in STATE_ROWS:
         if getattr(self.d, name).shape[1]:
@@ -943,7 +976,7 @@ class _Batch:
       self.pickup_params.hold_time = float(hold_time)
     self.max_steps = _max_steps(gm.protocol, float(model.opt.timestep))
     self.ids = ids
-    self.hand = HandDrive(model, gm, n, poses_world)
+    self.hand = HandDrive(model, gm, n, poses_world, force_scale=members.force_scale())
     self.target, self.contacts, self.finger_geoms = self.hand.target, self.hand.contacts, self.hand.finger_geoms
     self.finger_qpos = wp.vec2i(*map(int, ids.finger_qpos))
     self.finger_dof = wp.vec2i(*map(int, ids.finger_dofs))
@@ -951,7 +984,8 @@ class _Batch:
     self.pad_sites = wp.vec2i(*map(int, ids.pad_sites))
 
     zero = np.zeros(n, dtype=np.float32)
-    self.target_force = wp.array(np.full(n, gm.target_force, dtype=np.float32), dtype=float)
+    unit_force = np.array([u.grasp.target_force for u in members.units])[members.of_world]
+    self.target_force = wp.array(unit_force.astype(np.float32), dtype=float)
     nan = np.full(n, np.nan, dtype=np.float32)
     ints = lambda: wp.zeros(n, dtype=int)  # noqa: E731
     floats2 = lambda: wp.zeros((n, 2), dtype=float)  # noqa: E731

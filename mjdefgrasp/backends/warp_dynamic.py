@@ -40,6 +40,7 @@ import mujoco_warp as mjw
 from mjdefgrasp.backends import mujoco_c
 from mjdefgrasp.backends import warp as warp_backend
 from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.backends import warp_moduli
 from mjdefgrasp.backends import warp_stress
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
@@ -67,12 +68,15 @@ TURNING_CONTACT_FACTOR = 2
 
 
 def direction_sizes(
-  wgm: warp_backend.WarpGraspModel, test: DynamicTest, *, at_least: warp_backend.BufferSizes | None = None
+  wgm: warp_backend.WarpGraspModel | warp_moduli.Members, test: DynamicTest, *,
+  at_least: warp_backend.BufferSizes | None = None,
 ) -> warp_backend.BufferSizes:
   """Initial buffer sizes of a direction batch of `test`: the model's, with the contact buffers
   of the turning tests (angular, reorientation) scaled by TURNING_CONTACT_FACTOR, and at least
-  `at_least` (what an earlier batch of the same battery ended with)."""
-  base = warp_backend.buffer_sizes(wgm.model, settled_contacts=wgm.settled_contacts)
+  `at_least` (what an earlier batch of the same battery ended with). For several moduli
+  (warp_moduli.Members) the settled contacts are the largest unit's."""
+  units = wgm.units if isinstance(wgm, warp_moduli.Members) else (wgm,)
+  base = warp_backend.buffer_sizes(units[0].model, settled_contacts=max(u.settled_contacts for u in units))
   if test in (DynamicTest.ANGULAR, DynamicTest.REORIENT):  # constraint rows: those re-runs kept them
     base = dataclasses.replace(base, nconmax=TURNING_CONTACT_FACTOR * base.nconmax, nccdmax=TURNING_CONTACT_FACTOR * base.nccdmax)
   return base.at_least(at_least)
@@ -248,16 +252,20 @@ class _DirectionBatch:
     dynamic: DynamicConfig, sizes: warp_backend.BufferSizes, *, iterations: int | None, tolerance: float | None,
     solver: warp_backend.SolverMethod | str | None = None, device_states: warp_backend.DeviceStates | None = None,
     sources: np.ndarray | None = None, graph_conditional: bool | None = None,
+    members: warp_moduli.Members | None = None,
   ):
     gm = wgm.grasp
     ids = gm.hand
     self.wgm, self.test = wgm, test
     n = self.nworld = len(forks) * len(directions)
     grasp_of = np.repeat(np.arange(len(forks)), len(directions))
+    # members name each fork's unit; a direction world is its fork's
+    self.members = (members or warp_moduli.Members.single(wgm, len(forks))).select(grasp_of)
     axis = np.tile(DIRECTIONS[directions], (len(forks), 1))
     cmodel = _conditions_model(warp_backend.with_solver(wgm.model, solver), gm, test)
     self.m = warp_backend.put_warp_model(cmodel)
     warp_backend.set_solver_options(self.m, iterations=iterations, tolerance=tolerance, graph_conditional=graph_conditional)
+    self.members.install(self.m, cmodel)
     warp_passive.install_warp_passive(self.m, cmodel, gm.material, flex_name=FLEX_NAME)
     self.degenerate_contacts = warp_backend.install_contact_filter(self.m, n)
     # per-world finger locks: eq_data batched over worlds
@@ -299,7 +307,8 @@ class _DirectionBatch:
     self.slots = len(dynamic.reorient.angles)
     self.grace = float(gm.protocol.pickup.contact_loss_grace)
     self.ids = ids
-    self.hand = warp_backend.HandDrive(cmodel, gm, n)  # its target is the trajectory kernel's output
+    # its target is the trajectory kernel's output
+    self.hand = warp_backend.HandDrive(cmodel, gm, n, force_scale=self.members.force_scale())
     self.target, self.contacts = self.hand.target, self.hand.contacts
     self.vert_start = int(cmodel.flex_vertadr[gm.flex_id])
     self.nvert = int(cmodel.flex_vertnum[gm.flex_id])
@@ -382,7 +391,7 @@ class _DirectionBatch:
 
 
 def direction_batch_steps(
-  scene: Scene | warp_backend.WarpGraspModel,
+  scene: Scene | warp_backend.WarpGraspModel | warp_moduli.Members,
   forks: list[Fork],
   test: DynamicTest,
   protocol: ProtocolConfig = ProtocolConfig(),
@@ -410,7 +419,8 @@ def direction_batch_steps(
   then seeded on the device (state forking, no host round trip) and `forks` supply only the
   small per-fork data (hand pose, pivots, finger positions). progress: show a bar of finished
   worlds with this description (None: no bar). graph_conditional, capture_graph: as in
-  warp.pickup_batch_steps.
+  warp.pickup_batch_steps. scene as warp_moduli.Members: each fork's unit (one per fork), the
+  batch running the reference unit's model (warp.pickup_batch_steps).
   As a generator it yields after launching each chunk; run_direction_batch runs it to its end.
   """
   if not forks:
@@ -426,8 +436,9 @@ def direction_batch_steps(
       raise InputError("device_states need one source row per fork")
     if device_states.device != device:
       raise InputError(f"the fork states are on {device_states.device}, the batch runs on {device}")
-  wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
-  sizes = sizes or direction_sizes(wgm, test)
+  members = warp_backend.as_members(scene, protocol, len(forks))
+  wgm = members.reference_unit
+  sizes = sizes or direction_sizes(members, test)
   started = wallclock.perf_counter()
   reruns = []
   bar = warp_backend.progress_bar(progress, len(forks) * len(directions))
@@ -435,7 +446,7 @@ def direction_batch_steps(
     warp_backend.advance(bar, 0)
     batch = _DirectionBatch(
       wgm, forks, directions, test, dynamic, sizes, iterations=iterations, tolerance=tolerance, solver=solver,
-      device_states=device_states, sources=sources, graph_conditional=graph_conditional,
+      device_states=device_states, sources=sources, graph_conditional=graph_conditional, members=members,
     )
     overflow = yield from batch.run(
       chunk_steps=chunk_steps, capture_graph=capture_graph, bar=bar,
@@ -449,7 +460,7 @@ def direction_batch_steps(
   if bar is not None:
     bar.close()
   wall = wallclock.perf_counter() - started
-  results = _direction_results(wgm, batch, forks, directions, test, dynamic, wall)
+  results = _direction_results(batch, forks, directions, test, dynamic, wall)
   report = DirectionBatchReport(
     nworld=batch.nworld, steps=batch.steps, sizes=sizes, reruns=tuple(reruns), wall_time=wall,
     **batch.solver.summary(),
@@ -462,8 +473,8 @@ def direction_batch_steps(
 run_direction_batch = warp_backend.driven(direction_batch_steps)
 
 
-def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dynamic, wall) -> list[dict[int, DirectionResult]]:
-  gm = wgm.grasp
+def _direction_results(batch: _DirectionBatch, forks, directions, test, dynamic, wall) -> list[dict[int, DirectionResult]]:
+  members = batch.members
   loss = batch.loss_time.numpy().astype(np.float64)
   diverged = batch.diverged.numpy()
   ratio = batch.spread.numpy().astype(np.float64) / batch.rest_spread
@@ -472,13 +483,18 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
   if test is DynamicTest.REORIENT:
     nodes = batch.nodes.numpy().astype(np.float64)
     # on the device: on the host, NumPy's stress of 4 states per world took 8.9 s of a 76.4 s battery
+    gm = batch.wgm.grasp
     von_mises = warp_stress.element_von_mises(gm.material, reference_shape(gm.reference), batch.nodes)
+    # at a fixed Poisson's ratio the stress of a shape is linear in E: the reference modulus's
+    # stress times E / E_ref is each world's own unit's
+    von_mises = von_mises * (1.0 / members.scale())[:, None, None]
   share = wall / batch.nworld
   out = []
   for g in range(len(forks)):
     runs = {}
     for j, k in enumerate(directions):
       w = g * len(directions) + j
+      gm = members.unit(w).grasp
       result = DirectionResult(test=test, direction=int(k))
       steps = int(end_step[w]) if end_step[w] else batch.steps
       result.sim_time = steps * batch.timestep
@@ -507,7 +523,7 @@ def _direction_results(wgm, batch: _DirectionBatch, forks, directions, test, dyn
 
 
 def reorient_fork_steps(
-  wgm: warp_backend.WarpGraspModel,
+  wgm: warp_backend.WarpGraspModel | warp_moduli.Members,
   outcome: warp_backend.BatchOutcome,
   poses_mesh: np.ndarray,
   protocol: ProtocolConfig,
@@ -528,17 +544,19 @@ def reorient_fork_steps(
   from its contact patch at F_p, on the host: a phase boundary), squeezes until it converges
   again, lifts, and is forked fork_delay after the platform's lowest point. Returns the forks per
   pose (None where the pickup failed, the raised squeeze did not converge or the object dropped)
-  with their device states, and the batch's report (None when no grasp was OK).
+  with their device states, and the batch's report (None when no grasp was OK). wgm as
+  warp_moduli.Members: the pickup batch's (one unit per world of `outcome`).
   As a generator it yields after launching each chunk; reorient_forks runs it to its end.
   """
   if outcome.squeezed is None:
     raise InputError("reorient_forks needs the pickup batch's squeezed states (capture_squeezed=True)")
-  gm, sq = wgm.grasp, outcome.squeezed
+  members, sq = warp_backend.as_members(wgm, protocol, len(outcome.results)), outcome.squeezed
   worlds = np.array([w for w, r in enumerate(outcome.results) if r.status is GraspStatus.OK], dtype=int)
   if not len(worlds):
     n = len(outcome.results)
     return ForkSet(forks=[None] * n, states=None, rows=np.full(n, -1, dtype=int)), None
-  gravity = float(np.linalg.norm(gm.model.opt.gravity))
+  gravity = float(np.linalg.norm(members.reference_unit.grasp.model.opt.gravity))
+  units = [members.unit(w).grasp for w in worlds]
   f_slip = np.array([
     slip_force(
       contact_points=sq.contact_points[w],
@@ -547,13 +565,13 @@ def reorient_fork_steps(
       mass=gm.mass, gravity=gravity, friction=gm.material.friction, target_force=gm.target_force,
       config=dynamic.reorient,
     )
-    for w in worlds
+    for w, gm in zip(worlds, units)
   ])
   resume = warp_backend.Resume(
-    squeezed=sq, worlds=worlds, target_force=f_slip, previous_target=np.full(len(worlds), gm.target_force),
+    squeezed=sq, worlds=worlds, target_force=f_slip, previous_target=np.array([gm.target_force for gm in units]),
   )
   raised = yield from warp_backend.pickup_batch_steps(
-    wgm, np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
+    members.select(worlds), np.asarray(poses_mesh, dtype=np.float64)[worlds], protocol, device=device, chunk_steps=chunk_steps,
     iterations=iterations, tolerance=tolerance, solver=solver, fork_delay=dynamic.fork_delay, resume=resume,
     hold_time=dynamic.fork_delay, progress="reorientation forks" if progress else None, graph_conditional=graph_conditional,
   )
@@ -564,7 +582,7 @@ reorient_forks = warp_backend.driven(reorient_fork_steps)
 
 
 def battery_steps(
-  scene: Scene | warp_backend.WarpGraspModel,
+  scene: Scene | warp_backend.WarpGraspModel | warp_moduli.Members,
   poses_mesh: np.ndarray,
   protocol: ProtocolConfig = ProtocolConfig(),
   *,
@@ -601,6 +619,8 @@ def battery_steps(
   of finished worlds per batch on stderr;
   on_batch: called with (batch name, its report) as each batch ends, so a caller that is killed
   mid-battery (a benchmark under a time limit) still has the batches that finished.
+  scene as warp_moduli.Members: several moduli of one object in each batch, pose w a grasp of unit
+  `of_world[w]` (the pickup's worlds; the direction batches take each fork's unit).
   As a generator it yields after launching each chunk of each batch, so several batteries can
   run side by side (warp.run_concurrently); run_battery_batch runs it to its end.
   """
@@ -612,7 +632,7 @@ def battery_steps(
   if dynamic_tests and protocol.pickup.success_rule is PickupSuccessRule.REFERENCE_STEPS:
     raise InputError("dynamic tests on the warp backend need the paper's hold rule (the reference rule ends a world before its fork)")
   device = warp_backend.resolve_device(device)
-  wgm = scene if isinstance(scene, warp_backend.WarpGraspModel) else warp_backend.prepare(scene, protocol)
+  wgm = warp_backend.as_members(scene, protocol, len(poses_mesh))
   acceleration = [t for t in dynamic_tests if t != "reorient"]
   outcome = yield from warp_backend.pickup_batch_steps(
     wgm, poses_mesh, protocol, device=device, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance,
@@ -640,7 +660,7 @@ def battery_steps(
       continue
     # seeded on the device from the fork states the batch left there (state forking)
     per_grasp, reports[name] = yield from direction_batch_steps(
-      wgm, [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
+      wgm.select(grasps), [fork_set.forks[i] for i in grasps], _DYNAMIC[name], protocol, dynamic=dynamic, device=device,
       directions=directions, chunk_steps=chunk_steps, iterations=iterations, tolerance=tolerance, solver=solver,
       device_states=fork_set.states, sources=fork_set.rows[grasps], progress=f"{name} directions" if progress else None,
       sizes=direction_sizes(wgm, _DYNAMIC[name], at_least=needed), graph_conditional=graph_conditional,

@@ -40,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     help="constraint solver on MuJoCo Warp, cg or newton (default: the scene's, as on MuJoCo C: cg below E = 1e8 Pa, newton from there on)",
   )
   parser.add_argument(
+    "--warp-separate-moduli", action="store_true",
+    help="on MuJoCo Warp, one battery per modulus (default: the soft moduli's grasps share each batch, scaled to their moduli)",
+  )
+  parser.add_argument(
     "--timestep", type=float, default=None,
     help="simulation step [s] on either backend, the contacts kept as stiff and the hand gains following it"
          " (default 0.001; README: Simulation settings has what 0.002 changes)",
@@ -102,6 +106,7 @@ def run(args) -> int:
     warp_tolerance=args.warp_tolerance,
     warp_iterations=args.warp_iterations,
     warp_solver=args.warp_solver,
+    warp_shared_moduli=not args.warp_separate_moduli,
     progress=not args.quiet,
   )
   print(summary(table))

@@ -95,11 +95,14 @@ class WarpSolverSettings:
     iterations: solver iteration cap [-] (scene: 1,000). A batch iterates until its slowest
       world stops, so the cap bounds every step's cost.
     solver: "cg" or "newton" (scene: CG below E = 1e8 Pa, Newton from there on).
+    shared_moduli: an evaluate call's soft moduli as worlds of one batch per phase (backends.
+      warp_moduli; None: evaluate's default, shared); false: one battery per modulus.
   """
 
   tolerance: float | None = None
   iterations: int | None = None
   solver: str | None = None
+  shared_moduli: bool | None = None
 
   def __post_init__(self):
     from mjdefgrasp.api import check_warp_options
@@ -108,7 +111,8 @@ class WarpSolverSettings:
 
   def evaluate_options(self) -> dict:
     """The settings given, as ``evaluate``'s keyword arguments."""
-    given = {"warp_tolerance": self.tolerance, "warp_iterations": self.iterations, "warp_solver": self.solver}
+    given = {"warp_tolerance": self.tolerance, "warp_iterations": self.iterations, "warp_solver": self.solver,
+             "warp_shared_moduli": self.shared_moduli}
     return {key: value for key, value in given.items() if value is not None}
 
 
@@ -346,7 +350,7 @@ def config_from_dict(data: dict, *, base: pathlib.Path = pathlib.Path("."), sour
     backend = Backend(str(data.get("backend", "mujoco")).lower())
   except ValueError:
     raise InputError(f"{source}: unknown backend {data.get('backend')!r}; choose one of {', '.join(b.value for b in Backend)}") from None
-  warp_table = _table(data, "warp", "settings (tolerance, iterations, solver)", source=source)
+  warp_table = _table(data, "warp", "settings (tolerance, iterations, solver, shared_moduli)", source=source)
   warp = _replace(WarpSolverSettings(), warp_table, where="warp.", source=source)
   # ``preset = "paper" | "reference"`` sets both tables' base; their other keys override it
   protocol_table = _table(data, "protocol", "protocol settings (preset, pickup.hold_time, ...)", source=source)
@@ -1139,7 +1143,8 @@ def _warp_label(warp: WarpSolverSettings) -> str:
 def _calls_label(config: StudyConfig, pending: list[Unit]) -> str:
   groups = calls(config, pending)
   at_once = max((len(g) for g in groups), default=0)
-  return f"{len(groups)} evaluate call(s), up to {at_once} moduli side by side in each"
+  how = "side by side in each" if config.warp.shared_moduli is False else "in each, the soft ones sharing each batch"
+  return f"{len(groups)} evaluate call(s), up to {at_once} moduli {how}"
 
 
 def describe_plan(config: StudyConfig, layout: StudyLayout, study_units: list[Unit], done: set[str], sizes) -> str:

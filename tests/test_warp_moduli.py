@@ -1,0 +1,148 @@
+"""Several moduli in one batch by dynamic similarity (backends.warp_moduli).
+
+The claim: the model at E_ref with every mass and force parameter times s = E_ref / E moves as the
+model at E. MuJoCo C checks it in float64 to round-off, and checks that the unscaled model and the
+model scaled without mj_setConst's derived quantities do not; MuJoCo Warp's CPU device checks a
+two-modulus batch against each modulus's own batch, and evaluate's wiring of it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjdefgrasp import InputError
+from mjdefgrasp.material import Material
+from mjdefgrasp.scene.build import SceneConfig, build_scene
+
+wp = pytest.importorskip("warp")
+pytest.importorskip("mujoco_warp")
+
+from mjdefgrasp.api import evaluate, warp_unit_groups  # noqa: E402
+from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_moduli  # noqa: E402
+from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
+from test_backend_warp import CPU_ITERATIONS, CONTINUOUS, POSES, PROTOCOL, box_object  # noqa: E402
+
+SOFT, STIFF = 2e5, 2e6
+FINGER_FORCE = 5.0  # [N], each finger motor's control: the fingers close and press the pads' range ends
+STEPS = 300
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory):
+  return box_object(tmp_path_factory.mktemp("moduli"))
+
+
+def _warp_model(box, young: float) -> mujoco.MjModel:
+  return warp_backend.warp_spec(build_scene(box, Material(young=young))).compile()
+
+
+def _trajectory(model: mujoco.MjModel) -> np.ndarray:
+  """qpos [mixed units], shape (STEPS, nq): the object settling on the platform under gravity while
+  the parked hand's fingers close (the C plugin stripped: native StVK, which is linear in E too)."""
+  data = mujoco.MjData(model)
+  fingers = [i for i in range(model.nu) if "finger" in model.actuator(i).name]
+  out = []
+  for _ in range(STEPS):
+    data.ctrl[fingers] = FINGER_FORCE
+    mujoco.mj_step(model, data)
+    out.append(data.qpos.copy())
+  return np.array(out)
+
+
+def test_scaled_model_moves_as_the_model_at_that_modulus(box):
+  stiff = _trajectory(_warp_model(box, STIFF))
+  soft_model = _warp_model(box, SOFT)
+  scaled = _trajectory(warp_moduli.scaled_model(soft_model, SOFT / STIFF))
+  unscaled = _trajectory(soft_model)
+  # scaled without the derived quantities (inverse weights, subtree masses, acc0, MuJoCo's dof_M0)
+  underived = soft_model.__copy__()
+  for name in warp_moduli.SCALED_FIELDS:
+    getattr(underived, name)[...] *= SOFT / STIFF
+  missing = _trajectory(underived)
+  assert np.abs(scaled - stiff).max() < 1e-10  # float64 round-off
+  assert np.abs(unscaled - stiff).max() > 1e-6  # the object sags differently at the other modulus
+  assert np.abs(missing - stiff).max() > 1e-6
+
+
+def test_refuses_what_the_scaling_does_not_cover(box):
+  model = _warp_model(box, SOFT)
+  with pytest.raises(InputError, match="scale"):
+    warp_moduli.scaled_model(model, 0.0)
+  absolute = model.__copy__()
+  absolute.geom_solref[0] = (-1e4, -10.0)  # MuJoCo's direct stiffness and damping: not scale-free
+  with pytest.raises(InputError, match="geom_solref"):
+    warp_moduli.scaled_model(absolute, 0.5)
+
+
+@pytest.fixture(scope="module")
+def units(box):
+  return [warp_backend.prepare(build_scene(box, Material(young=e)), PROTOCOL) for e in (SOFT, STIFF)]
+
+
+def test_members_pick_the_middle_modulus_and_refuse_other_materials(box, units):
+  members = warp_moduli.Members.stacked(units, [2, 3], reference=0)
+  np.testing.assert_array_equal(members.of_world, [0, 0, 1, 1, 1])
+  np.testing.assert_allclose(members.scale(), [1, 1, 0.1, 0.1, 0.1])
+  assert warp_moduli.Members.stacked(units + [units[0]], [1, 1, 1]).reference == 0  # 2e5 is nearest the mean
+  other = warp_backend.prepare(build_scene(box, Material(young=STIFF, poisson=0.4)), PROTOCOL)
+  with pytest.raises(InputError, match="one object, protocol and material"):
+    warp_moduli.Members.stacked([units[0], other], [1, 1])
+
+
+def test_one_batch_of_two_moduli_matches_each_modulus_alone(units):
+  run = lambda scene, poses: warp_backend.simulate_pickup_batch(  # noqa: E731
+    scene, poses, PROTOCOL, device="cpu", chunk_steps=50, iterations=CPU_ITERATIONS
+  )
+  alone = [run(u, POSES).results for u in units]
+  members = warp_moduli.Members.stacked(units, [len(POSES)] * 2, reference=0)
+  shared = run(members, np.vstack([POSES, POSES]))
+  assert shared.report.nworld == 2 * len(POSES)
+  together = [shared.results[: len(POSES)], shared.results[len(POSES):]]
+  for k in range(2):
+    assert [r.status for r in together[k]] == [r.status for r in alone[k]]
+  # the reference modulus's worlds are the same computation as its own batch's
+  for a, b in zip(alone[0], together[0]):
+    for name in CONTINUOUS:
+      np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-6)
+  # the scaled ones differ by float32 rounding grown through an unconverged solve (cap 50): at
+  # 2e6 Pa a 7 µm deformation moves by about 6 % (the scene's own solver settings move it as much)
+  relative = [abs(getattr(b, name) - getattr(a, name)) / max(abs(getattr(a, name)), 1e-12)
+              for a, b in zip(alone[1], together[1]) for name in CONTINUOUS
+              if np.isfinite(getattr(a, name)) and np.isfinite(getattr(b, name))]
+  assert relative and np.median(relative) < 0.1
+  # stresses scale with E: the 2e6 Pa worlds' are theirs, not the reference modulus's
+  stresses = [(a.stress_max, b.stress_max) for a, b in zip(alone[1], together[1]) if np.isfinite(a.stress_max)]
+  assert stresses and all(abs(b / a - 1) < 0.2 for a, b in stresses)
+
+
+def test_unit_groups_keep_stiff_moduli_apart():
+  config = SceneConfig()
+  names = ["a", "b", "c", "d"]
+  materials = [Material(young=e) for e in (2e4, 2e5, 2e9, 2e6)]
+  assert warp_unit_groups(names, materials, config, shared=True) == [["a", "b", "d"], ["c"]]
+  assert warp_unit_groups(names, materials, config, shared=False) == [["a"], ["b"], ["c"], ["d"]]
+  assert warp_unit_groups(["c"], [materials[2]], config, shared=True) == [["c"]]
+
+
+def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
+  from test_backend_choice import _box_and_grasps
+
+  path, grasps = _box_and_grasps(tmp_path)
+  kwargs = dict(young=(SOFT, STIFF), grasps=grasps, tests="pickup", jobs=1, progress=False, backend="warp",
+                device="cpu", scene_config=SceneConfig(iterations=50),
+                protocol=ProtocolConfig(pickup=PickupConfig(hold_time=0.1, platform_drop=0.01)))
+  shared = evaluate(path, out=tmp_path / "shared", **kwargs).sort_values(["young", "grasp_id"]).reset_index(drop=True)
+  apart = evaluate(path, out=tmp_path / "apart", warp_shared_moduli=False, **kwargs)
+  apart = apart.sort_values(["young", "grasp_id"]).reset_index(drop=True)
+  assert list(shared.status) == list(apart.status) and set(shared.young) == {SOFT, STIFF}
+  assert shared.status.iloc[0] == "ok"
+  ok = shared.status == "ok"
+  np.testing.assert_allclose(shared.stress_max[ok], apart.stress_max[ok], rtol=0.2)
+  config = json.loads((tmp_path / "shared" / "run.json").read_text())["config"]
+  assert config["warp_shared_moduli"] == [2]
+  assert "warp_shared_moduli" not in json.loads((tmp_path / "apart" / "run.json").read_text())["config"]

@@ -70,6 +70,15 @@ def test_command_line_overrides(tmp_path):
   assert config.grasps == 5 and config.protocol.pickup.hold_time == 0.5 and config.moduli == (2e4,)
 
 
+def test_warp_shared_moduli_reaches_evaluate_only_when_set(tmp_path):
+  assert "warp_shared_moduli" not in study.load_config(_write(tmp_path)).warp.evaluate_options()
+  on_warp = study.load_config(_write(tmp_path), overrides=["backend='warp'"])
+  config = study.load_config(_write(tmp_path), overrides=["backend='warp'", "warp.shared_moduli=false"])
+  assert config.warp.evaluate_options() == {"warp_shared_moduli": False}
+  # given, it is part of a Warp study's hash (its units' results depend on it); left out, old hashes stand
+  assert study.config_hash(config) != study.config_hash(on_warp)
+
+
 @pytest.mark.parametrize(
   "override, message",
   [
@@ -88,7 +97,8 @@ def test_command_line_overrides(tmp_path):
     ("warp.iterations=0", "warp.iterations must be a whole number >= 1, got 0"),
     ("warp.iterations=1.5", "warp.iterations cannot be 1.5"),
     ("warp.solver='pgs'", "warp.solver must be one of ['cg', 'newton'], got 'pgs'"),
-    ("warp.tol=1e-4", "unknown setting warp.tol; known: tolerance, iterations, solver"),
+    ("warp.tol=1e-4", "unknown setting warp.tol; known: tolerance, iterations, solver, shared_moduli"),
+    ("warp.shared_moduli=1", "warp.shared_moduli cannot be 1"),
     ("warp=3", "warp is a table of settings"),
     # tables and lists of the wrong type, values out of range: named, never a traceback
     ("material='jelly'", "material is a table of the material's settings"),

@@ -20,6 +20,10 @@ several, each on its own CUDA stream, so the card steps their chunks side by sid
 Every world runs until the last one finishes: a world that finished keeps being stepped (its
 results were captured when it finished) — the cost of one batch.
 
+A batch may hold the grasps of several moduli of one object (`warp_moduli.Members` in place of the
+prepared model): it runs one modulus's model, the other moduli's worlds scaled to theirs by
+dynamic similarity, each world seeded from, and reported as, its own unit.
+
 Buffers (contacts, constraint rows, CCD) are sized from the model and the settled contact count
 (`buffer_sizes`); any overflow MuJoCo Warp flags is detected at the next chunk boundary and the
 whole batch is re-run with larger buffers (`BatchReport.reruns`), so contacts are never dropped

@@ -146,3 +146,23 @@ def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
   config = json.loads((tmp_path / "shared" / "run.json").read_text())["config"]
   assert config["warp_shared_moduli"] == [2]
   assert "warp_shared_moduli" not in json.loads((tmp_path / "apart" / "run.json").read_text())["config"]
+
+
+@pytest.mark.parametrize("model", ["corotational", "stvk", "neohookean"])
+def test_stress_of_a_shape_is_linear_in_young(box, model):
+  # what lets a shared batch report each world's stresses from the reference modulus's
+  from mjdefgrasp.elasticity.constitutive import reference_shape
+  from mjdefgrasp.backends import warp_stress
+
+  rng = np.random.default_rng(3)
+  nodes = box.tet.nodes[None] + rng.normal(scale=2e-3, size=(2,) + box.tet.nodes.shape)  # two deformed states
+  states = wp.array(nodes.astype(np.float32), dtype=wp.vec3, device="cpu")
+  shape = reference_shape(box.tet)
+  with wp.ScopedDevice("cpu"):
+    soft = warp_stress.element_von_mises(Material(model=model, young=SOFT), shape, states)
+    stiff = warp_stress.element_von_mises(Material(model=model, young=STIFF), shape, states)
+    other = warp_stress.element_von_mises(Material(model=model, young=STIFF, poisson=0.45), shape, states)
+  finite = np.isfinite(soft)
+  assert finite.mean() > 0.9
+  np.testing.assert_allclose(stiff[finite], soft[finite] * STIFF / SOFT, rtol=1e-9)
+  assert not np.allclose(other[finite], soft[finite] * STIFF / SOFT, rtol=1e-3)  # not at another Poisson's ratio

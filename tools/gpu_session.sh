@@ -50,8 +50,8 @@
 #                                            # defaults (tools/profile_step.py; PROFILE_ARGS adds its options)
 #   bash tools/gpu_session.sh capture        # a 50-grasp pickup batch (0.5 s hold, 2 ms, cap 50) with every step uncaptured
 #                                            # against the backend's graphs (tools/bench_capture.py; CAPTURE_ARGS adds options)
-#   bash tools/gpu_session.sh shared         # the 2e5 Pa battery alone, then 2e4, 2e5 and 2e6 Pa as $SHARED_CONCURRENT (3)
-#                                            # batteries side by side, then as one battery whose batches hold all three
+#   bash tools/gpu_session.sh shared         # the 2e5 Pa battery alone, then 2e4, 2e5 and 2e6 Pa as $SHARED_CONCURRENT (3;
+#                                            # empty: none) batteries side by side, then as one battery whose batches hold all three
 #                                            # moduli's grasps (backends.warp_moduli); 2 ms, tolerance 1e-4, cap
 #                                            # $BATTERY_ITERATIONS (50); SHARED_ARGS adds options (e.g. --no-single-battery)
 #   bash tools/gpu_session.sh cmoduli        # MuJoCo C's pickup table of the prism's 50 grasps at 2e4, 2e5 and 2e6 Pa on
@@ -159,7 +159,7 @@ for stage in "$@"; do
                   $([ "${CONCURRENT_BASELINE:-1}" = 0 ] && echo --no-single-battery) ${CONCURRENT_ARGS:-} --json "$OUT/concurrent.json" ;;
     shared) run shared "${SHARED_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
               --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-50} --timestep ${BATTERY_TIMESTEPS:-0.002} \
-              --concurrent ${SHARED_CONCURRENT:-3} --shared ${SHARED:-3} --c-seconds 1 \
+              $([ -n "${SHARED_CONCURRENT-3}" ] && echo --concurrent ${SHARED_CONCURRENT-3}) --shared ${SHARED:-3} --c-seconds 1 \
               --battery-tests ${BATTERY_TESTS:-pickup reorient linear angular} ${SHARED_ARGS:-} --json "$OUT/shared.json" ;;
     cmoduli)
       run cmoduli "${C_LIMIT:-570}" tools/parity_warp.py --young 2e4 2e5 2e6 --grasps 50 --tests pickup --c-dir .parity/prism50_soft \

@@ -341,6 +341,7 @@ def evaluate(
   materials = [dataclasses.replace(material, young=float(e)) for e in moduli]  # validates each E
   on_warp = unit_backends(backend, tests, materials, scene_config) == "warp"
   backend = "warp" if on_warp.any() else "mujoco"
+  warp_materials = [m for m, w in zip(materials, on_warp) if w]
   # a mixed call's units on MuJoCo C (only "auto" splits a call)
   on_c = [m for m, w in zip(materials, on_warp) if not w] if backend == "warp" else []
   if backend == "warp":  # refused before anything is written: a rigid object, no GPU
@@ -357,7 +358,7 @@ def evaluate(
   if unused:
     notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
   if backend == "warp":
-    _notice_short_stiff_solve([m for m, w in zip(materials, on_warp) if w], scene_config, warp_iterations, warp_solver)
+    _notice_short_stiff_solve(warp_materials, scene_config, warp_iterations, warp_solver)
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   for text in obj.notices:
     notice(text)
@@ -379,8 +380,7 @@ def evaluate(
   if on_c:  # only for a mixed run, so earlier runs' hashes still resume
     config["mujoco_units"] = [m.young for m in on_c]
   warp_groups = warp_unit_groups(
-    [unit_name(obj.name, m.young) for m, w in zip(materials, on_warp) if w], [m for m, w in zip(materials, on_warp) if w],
-    scene_config, shared=warp_shared_moduli,
+    [unit_name(obj.name, m.young) for m in warp_materials], warp_materials, scene_config, shared=warp_shared_moduli,
   )
   if any(len(group) > 1 for group in warp_groups):  # only then, so earlier runs' hashes still resume
     config["warp_shared_moduli"] = [len(group) for group in warp_groups]
@@ -501,11 +501,11 @@ def warp_unit_groups(units: Sequence[str], materials: Sequence[Material], scene_
   """The units whose grasps share each MuJoCo Warp batch (backends.warp_moduli): with `shared`,
   every soft unit in one group and each stiff one (scene.build.is_stiff: the scene runs Newton
   there, which a batch cannot mix with CG) in one of its own; else one unit per group."""
-  if not shared:
+  stiff = [is_stiff(m, scene_config) for m in materials]
+  soft = [u for u, s in zip(units, stiff) if not s]
+  if not shared or not soft:
     return [[u] for u in units]
-  soft = [u for u, m in zip(units, materials) if not is_stiff(m, scene_config)]
-  stiff = [[u] for u, m in zip(units, materials) if is_stiff(m, scene_config)]
-  return ([soft] if soft else []) + stiff
+  return [soft] + [[u] for u, s in zip(units, stiff) if s]
 
 
 def _evaluate_on_warp(

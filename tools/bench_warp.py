@@ -250,7 +250,7 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   settings of the single battery they are compared with (its --timestep). shared: the `count`
   moduli (distinct, soft) as worlds of one battery instead (warp_moduli: every batch holds all
   of their grasps, each modulus's worlds scaled to it)."""
-  prepared = []
+  prepared, grasps = [], len(poses)
   for k in range(count):
     scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)], config=config)
     prepared.append(warp_backend.prepare(scene, ProtocolConfig()))
@@ -280,11 +280,11 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
   loop_form = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
   how = "in one shared batch per phase" if shared else "at once"
-  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {len(poses) // (count if shared else 1)} grasps {how} ({loop_form}, chunks of {chunk_steps} steps),"
+  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {grasps} grasps {how} ({loop_form}, chunks of {chunk_steps} steps),"
         f" Warp solver tolerance {label}: {wall:.1f} s wall,"
         f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
         + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g}; {UNTIMED})" if hours is not None else ""))
-  return dict(batteries=count, shared=shared, grasps=len(poses) // (count if shared else 1), tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
+  return dict(batteries=count, shared=shared, grasps=grasps, tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
               graph_conditional=graph_conditional, chunk_steps=chunk_steps,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
 

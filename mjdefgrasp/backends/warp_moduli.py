@@ -97,7 +97,7 @@ def install(mjw_model, model: mujoco.MjModel, world_scale: np.ndarray) -> None:
     return
   distinct, of_world = np.unique(world_scale, return_inverse=True)
   per_scale = [scaled_model(model, float(s)) for s in distinct]
-  device = getattr(mjw_model, "body_mass").device
+  device = mjw_model.body_mass.device
   for name in SCALED_FIELDS + DERIVED_FIELDS:
     current = getattr(mjw_model, name)
     rows = np.stack([np.asarray(getattr(m, name), dtype=np.float64) for m in per_scale])[of_world]

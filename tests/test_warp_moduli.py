@@ -64,6 +64,8 @@ def test_scaled_model_moves_as_the_model_at_that_modulus(box):
   for name in warp_moduli.SCALED_FIELDS:
     getattr(underived, name)[...] *= SOFT / STIFF
   missing = _trajectory(underived)
+  print(f"max |qpos - qpos at {STIFF:g} Pa| over {STEPS} steps: scaled {np.abs(scaled - stiff).max():.3g},"
+        f" unscaled {np.abs(unscaled - stiff).max():.3g}, scaled without mj_setConst {np.abs(missing - stiff).max():.3g}")
   assert np.abs(scaled - stiff).max() < 1e-10  # float64 round-off
   assert np.abs(unscaled - stiff).max() > 1e-6  # the object sags differently at the other modulus
   assert np.abs(missing - stiff).max() > 1e-6
@@ -141,6 +143,9 @@ def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
   apart = apart.sort_values(["young", "grasp_id"]).reset_index(drop=True)
   assert list(shared.status) == list(apart.status) and set(shared.young) == {SOFT, STIFF}
   assert shared.status.iloc[0] == "ok"
+  # the dynamic tests did not run: their cells are missing, never 0
+  for column in ("linear_instability", "angular_instability", "deformation_controllability"):
+    assert shared[column].isna().all(), column
   ok = shared.status == "ok"
   np.testing.assert_allclose(shared.stress_max[ok], apart.stress_max[ok], rtol=0.2)
   config = json.loads((tmp_path / "shared" / "run.json").read_text())["config"]

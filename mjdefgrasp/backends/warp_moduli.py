@@ -21,9 +21,11 @@ proportional to the mass. The constraint solver's stopping test is scale-free to
 divides by each world's own trace of M). Sensed forces (the fingers' contact forces) are s times
 the unscaled world's, and the backend divides them by s before any control law sees them.
 
-Checked in float64 on MuJoCo C (a scaled model at E_ref against the model at E, 1,500 steps of
-fingers closing on the settled box: 3e-17 m apart, against 4e-5 m between the unscaled models) and
-in float32 on MuJoCo Warp (tests/test_warp_moduli.py). Refused: anything the similarity does not
+Checked in float64 on MuJoCo C (the tests' box at 2e5 Pa scaled to 2e6 Pa against the model at
+2e6 Pa, 300 steps of the fingers closing while the object settles: within 1e-10 m, where the
+unscaled model and the model scaled without mj_setConst's quantities are over 1e-6 m off; `pytest
+-s tests/test_warp_moduli.py -k scaled_model` prints the three) and in float32 on MuJoCo Warp
+(the same file). Refused: anything the similarity does not
 cover (a negative, i.e. absolute, solref; tendons; flex equality constraints, whose inverse
 weights MuJoCo Warp keeps per model; flex edge springs).
 """

@@ -16,13 +16,16 @@ import pytest
 
 from mjdefgrasp import InputError
 from mjdefgrasp.material import Material
+from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, ReorientConfig
 from mjdefgrasp.scene.build import SceneConfig, build_scene
 
 wp = pytest.importorskip("warp")
 pytest.importorskip("mujoco_warp")
 
 from mjdefgrasp.api import evaluate, warp_unit_groups  # noqa: E402
+from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 from mjdefgrasp.backends import warp_moduli  # noqa: E402
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
 from test_backend_warp import CPU_ITERATIONS, CONTINUOUS, POSES, PROTOCOL, box_object  # noqa: E402
@@ -171,3 +174,54 @@ def test_stress_of_a_shape_is_linear_in_young(box, model):
   assert finite.mean() > 0.9
   np.testing.assert_allclose(stiff[finite], soft[finite] * STIFF / SOFT, rtol=1e-9)
   assert not np.allclose(other[finite], soft[finite] * STIFF / SOFT, rtol=1e-3)  # not at another Poisson's ratio
+
+
+# -- the dynamic tests' direction batches ------------------------------------------------------
+# A short reorientation (one recorded angle, 22.5°) keeps the CPU device's turning cheap; the
+# scaling under test is per world and does not depend on how far the hand turns.
+DYNAMIC = DynamicConfig(fork_delay=0.03, reorient=ReorientConfig(angles=(np.pi / 8,)))
+DIRECTIONS = [0, 8]
+SIZES = warp_backend.BufferSizes(nconmax=300, nccdmax=300, njmax=1000)  # room for the turning box's contacts: no re-run
+
+
+@pytest.fixture(scope="module")
+def c_forks(units):
+  """MuJoCo C's (acceleration fork, reorientation fork) of POSES[0] at each of SOFT and STIFF."""
+  forks = []
+  for unit in units:
+    result, acceleration, reorient = mujoco_c.run_grasp(
+      unit.grasp, POSES[0], pickup=True, acceleration_fork=True, reorient_fork=True, dynamic=DYNAMIC)
+    assert acceleration is not None and reorient is not None, result.failure_reason
+    forks.append((acceleration, reorient))
+  return forks
+
+
+@pytest.mark.parametrize("test", [DynamicTest.ANGULAR, DynamicTest.REORIENT], ids=["angular", "reorient"])
+def test_direction_batch_of_two_moduli_matches_each_modulus_alone(units, c_forks, test):
+  forks = [f[0] if test is DynamicTest.ANGULAR else f[1] for f in c_forks]
+  run = lambda scene, forks: warp_dynamic.run_direction_batch(  # noqa: E731
+    scene, forks, test, PROTOCOL, dynamic=DYNAMIC, device="cpu", directions=DIRECTIONS, iterations=CPU_ITERATIONS,
+    sizes=SIZES,
+  )[0]
+  alone = [run(unit, [fork])[0] for unit, fork in zip(units, forks)]
+  together = run(warp_moduli.Members.stacked(units, [1, 1], reference=0), forks)
+  if test is DynamicTest.ANGULAR:
+    accelerations = np.array([[[r[k].failure_acceleration for k in DIRECTIONS] for r in pair] for pair in (alone, together)])
+    print(f"angular failure accelerations [rad/s²], per modulus and direction: alone {accelerations[0].tolist()},"
+          f" shared {accelerations[1].tolist()}")
+    # the grasps fail within the ramp (none at its cap), so a wrongly scaled grip would show
+    assert not any(r[k].timed_out for pair in (alone, together) for r in pair for k in DIRECTIONS)
+    np.testing.assert_allclose(accelerations[1, 0], accelerations[0, 0], rtol=1e-6)  # the reference unit's own computation
+    np.testing.assert_allclose(accelerations[1, 1], accelerations[0, 1], rtol=0.15)  # float32, scaled
+    return
+  peaks = np.array([[[np.nanmax(r[k].stresses) for k in DIRECTIONS] for r in pair] for pair in (alone, together)])
+  deformations = np.array([[[np.nanmax(r[k].deformation) for k in DIRECTIONS] for r in pair] for pair in (alone, together)])
+  print(f"reorientation peak von Mises [Pa], per modulus and direction: alone {peaks[0].tolist()}, shared {peaks[1].tolist()};"
+        f" deformation [m] alone {deformations[0].tolist()}, shared {deformations[1].tolist()}")
+  assert not any(r[k].failure_reason for pair in (alone, together) for r in pair for k in DIRECTIONS)
+  np.testing.assert_allclose(peaks[1, 0], peaks[0, 0], rtol=1e-5)
+  np.testing.assert_allclose(deformations[1, 0], deformations[0, 0], rtol=1e-5)
+  # the scaled worlds report their own modulus's stresses (times E / E_ref), not the reference's:
+  # left unscaled they would be ~10 × too small
+  np.testing.assert_allclose(peaks[1, 1], peaks[0, 1], rtol=0.2)
+  np.testing.assert_allclose(deformations[1, 1], deformations[0, 1], rtol=0.2)

@@ -16,7 +16,8 @@ Measures, in one run:
   * with --concurrent K, the wall time of K such batteries at once (warp.run_concurrently: one
     CUDA stream each; the box at the paper's moduli in turn), and the study at that rate;
   * with --shared K, the box at K of the paper's soft moduli as one battery whose every batch holds
-    all of their grasps (backends.warp_moduli), and the study at that rate.
+    all of their grasps (backends.warp_moduli), and the study at that rate; with --shared-objects
+    N, N such shared batteries at once (several objects side by side, one CUDA stream each).
 
 Usage: python tools/bench_warp.py [--json out.json] [--quick]
 """
@@ -243,19 +244,24 @@ def status_counts(results) -> dict[str, int]:
 
 def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.Path, *, tests: frozenset[str], tolerance,
                          iterations, solver, device: str, label: str, units: int, graph_conditional: bool | None = None,
-                         chunk_steps: int = 50, config: SceneConfig = SceneConfig(), shared: bool = False) -> dict:
+                         chunk_steps: int = 50, config: SceneConfig = SceneConfig(), shared: bool = False,
+                         objects: int = 1) -> dict:
   """`count` four-test batteries of `poses` at once, the box at the paper's moduli in turn (a
   repeated modulus is another unit to the card); their wall time and the study at that rate.
   graph_conditional, chunk_steps: as warp_dynamic.battery_steps takes them; config: the scene
   settings of the single battery they are compared with (its --timestep). shared: the `count`
   moduli (distinct, soft) as worlds of one battery instead (warp_moduli: every batch holds all
-  of their grasps, each modulus's worlds scaled to it)."""
+  of their grasps, each modulus's worlds scaled to it). objects (with shared): that many such
+  shared batteries at once, one CUDA stream each, as several objects' would run (each its own
+  copy of the box's models, so another object to the card)."""
+  if objects > 1 and not shared:
+    raise ValueError("objects > 1 needs shared")
   prepared, grasps = [], len(poses)
-  for k in range(count):
-    scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % len(PAPER_MODULI)], config=config)
+  for k in range(count * objects):
+    scene = box_scene(counts, folder / f"unit{k}", young=PAPER_MODULI[k % count % len(PAPER_MODULI)], config=config)
     prepared.append(warp_backend.prepare(scene, ProtocolConfig()))
   if shared:
-    prepared = [warp_moduli.Members.stacked(prepared, [len(poses)] * count)]
+    prepared = [warp_moduli.Members.stacked(prepared[j * count:(j + 1) * count], [len(poses)] * count) for j in range(objects)]
     poses = np.tile(poses, (count, 1))
   started = time.perf_counter()
   ends = []
@@ -277,14 +283,15 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
   wall = time.perf_counter() - started
   statuses = status_counts([r for results, _, _ in values for r in results])
   peak = int(wp.get_mempool_used_mem_high(device)) if device == "cuda" else 0
-  hours = units * wall / count / 3600.0 if tests == warp_dynamic.TESTS else None
+  batteries = count * objects
+  hours = units * wall / batteries / 3600.0 if tests == warp_dynamic.TESTS else None
   loop_form = "solve loops as CUDA conditional nodes" if graph_conditional is None else f"graph_conditional {graph_conditional}"
-  how = "in one shared batch per phase" if shared else "at once"
-  print(f"  {count} batteries ({', '.join(sorted(tests))}) of {grasps} grasps {how} ({loop_form}, chunks of {chunk_steps} steps),"
+  how = ("in one shared batch per phase" if objects == 1 else f"as {objects} objects' shared batteries at once") if shared else "at once"
+  print(f"  {batteries} batteries ({', '.join(sorted(tests))}) of {grasps} grasps {how} ({loop_form}, chunks of {chunk_steps} steps),"
         f" Warp solver tolerance {label}: {wall:.1f} s wall,"
-        f" {wall / count:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
+        f" {wall / batteries:.1f} s per battery ({statuses}); peak memory {peak / 2**30:.2f} GiB"
         + (f"; DefGraspSim study at this rate: {hours:.2f} GPU-hours (goal <= {GOAL_GPU_HOURS:g}; {UNTIMED})" if hours is not None else ""))
-  return dict(batteries=count, shared=shared, grasps=grasps, tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
+  return dict(batteries=batteries, shared=shared, objects=objects, grasps=grasps, tolerance=tolerance, iterations=iterations, solver=solver, wall_s=wall,
               graph_conditional=graph_conditional, chunk_steps=chunk_steps,
               statuses=statuses, peak_memory_bytes=peak, study_gpu_hours=hours, batches=ends)
 
@@ -321,6 +328,9 @@ def main() -> None:
   parser.add_argument("--shared", type=int, nargs="+", default=[], metavar="K",
                       help="also run the box at K of the paper's soft moduli (2e4, 2e5, 2e6 Pa) as one battery, each K given:"
                            " every batch holds all K moduli's grasps, each modulus's worlds scaled to it (backends.warp_moduli)")
+  parser.add_argument("--shared-objects", type=int, nargs="+", default=[1], metavar="N",
+                      help="with --shared, also N objects' shared batteries at once, one CUDA stream each, each N given"
+                           " (default 1: the one shared battery)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
                       help="tests of the battery runs (default all four; the study is projected only then)")
   parser.add_argument("--concurrent-unconditional", action="store_true",
@@ -340,6 +350,8 @@ def main() -> None:
   whole = battery_tests == warp_dynamic.TESTS  # the study is projected from whole batteries only
   if args.no_single_battery and not (args.concurrent or args.shared):
     _fail("--no-single-battery runs only the --concurrent or --shared batteries; give --concurrent K or --shared K")
+  if any(n < 1 for n in args.shared_objects) or (args.shared_objects != [1] and not args.shared):
+    _fail("--shared-objects N takes N >= 1, with --shared K")
   if any(not 2 <= k <= len(SOFT_MODULI) for k in args.shared):
     _fail(f"--shared K takes 2 to {len(SOFT_MODULI)} of the paper's soft moduli")
   for n in (args.steps, args.warmup, args.concurrent_chunk_steps):
@@ -493,10 +505,12 @@ def main() -> None:
                                chunk_steps=args.concurrent_chunk_steps, config=config)
         )
       for count in args.shared:
-        entry.setdefault("shared", []).append(
-          concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
-                               solver=solver, device=args.device, label=tol, units=units, config=config, shared=True)
-        )
+        for objects in args.shared_objects:
+          entry.setdefault("shared", []).append(
+            concurrent_batteries(counts, count, poses, folder, tests=battery_tests, tolerance=tolerance, iterations=iterations,
+                                 solver=solver, device=args.device, label=tol, units=units, config=config, shared=True,
+                                 objects=objects)
+          )
     out["objects"][name if timestep is None else f"{name}@{timestep:g}s"] = entry
   if args.json:
     args.json.write_text(json.dumps(out, indent=2, default=float))

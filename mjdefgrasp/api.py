@@ -237,20 +237,66 @@ def _arrays(result) -> dict[str, np.ndarray]:
   return arrays
 
 
-def check_warp_options(tolerance: float | None, iterations: int | None, solver: str | None, *,
+SCENE = "scene"  # a Warp solver option given as this keeps the scene's setting, as MuJoCo C runs it
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class WarpSolve:
+  """One Warp battery's constraint solve; each None keeps the scene's setting (SceneConfig:
+  tolerance 1e-6, cap 1,000, CG below newton_min_young and Newton from there on).
+
+  Attributes:
+    tolerance: solver tolerance [-].
+    iterations: iteration cap [-] of the constraint and M+K solves; a batch iterates until its
+      slowest world stops, so the cap bounds every step's cost.
+    solver: "cg" or "newton".
+  """
+
+  tolerance: float | None = None
+  iterations: int | None = None
+  solver: str | None = None
+
+
+# The soft units' solve on Warp where a run gives no tolerance or cap. On the GPU the prism's 50
+# grasps at each of 2e4, 2e5 and 2e6 Pa, in one shared batch at the scene's 1 ms step, kept
+# MuJoCo C's pickup_success (C at the scene's settings) for 98 % of the 150, median relative
+# difference 1.60 % (README, On a GPU); the scene's tolerance 1e-6 is costly in float32. Stiff
+# units keep the scene's solve: there the cap also bounds the M+K solve, and CG at cap 50 ran the
+# prism's grasps away at 2e9 Pa.
+SOFT_WARP_SOLVE = WarpSolve(tolerance=1e-4, iterations=50)
+
+
+def warp_solve(tolerance: float | str | None, iterations: int | str | None, solver: str | None, *,
+               stiff: bool) -> WarpSolve:
+  """The solve of a Warp battery of soft or `stiff` units (scene.build.is_stiff) from evaluate's
+  options, as check_warp_options passed them: a value given is used, SCENE keeps the scene's,
+  and None takes SOFT_WARP_SOLVE's for soft units and the scene's for stiff ones."""
+
+  def pick(given, soft_default):
+    if given == SCENE or (given is None and stiff):
+      return None
+    return soft_default if given is None else given
+
+  return WarpSolve(tolerance=pick(tolerance, SOFT_WARP_SOLVE.tolerance),
+                   iterations=pick(iterations, SOFT_WARP_SOLVE.iterations),
+                   solver=pick(solver, SOFT_WARP_SOLVE.solver))
+
+
+def check_warp_options(tolerance: float | str | None, iterations: int | str | None, solver: str | None, *,
                        prefix: str = "--warp-") -> str | None:
   """Raises InputError for a Warp solver setting that makes no sense; returns the solver's name.
 
-  tolerance: [-], > 0; iterations: cap [-], >= 1; solver: "cg" or "newton". None: the scene's.
-  prefix names the settings in the message ("--warp-" for the CLI, "warp." for a study file).
+  tolerance: [-], > 0; iterations: cap [-], >= 1; solver: "cg" or "newton". SCENE ("scene"): the
+  scene's; None: evaluate's default (warp_solve). prefix names the settings in the message
+  ("--warp-" for the CLI, "warp." for a study file).
   """
-  if tolerance is not None and (isinstance(tolerance, bool) or not isinstance(tolerance, (int, float))
-                                or not 0 < tolerance < float("inf")):
-    raise InputError(f"{prefix}tolerance must be a finite number > 0, got {tolerance!r}")
-  if iterations is not None and (isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1):
-    raise InputError(f"{prefix}iterations must be a whole number >= 1, got {iterations!r}")
-  if solver is None:
-    return None
+  if tolerance not in (None, SCENE) and (isinstance(tolerance, bool) or not isinstance(tolerance, (int, float))
+                                         or not 0 < tolerance < float("inf")):
+    raise InputError(f"{prefix}tolerance must be a finite number > 0 or 'scene', got {tolerance!r}")
+  if iterations not in (None, SCENE) and (isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1):
+    raise InputError(f"{prefix}iterations must be a whole number >= 1 or 'scene', got {iterations!r}")
+  if solver is None or solver == SCENE:
+    return solver
   from mjdefgrasp.backends import warp as warp_backend
 
   return warp_backend.SolverMethod.parse(solver, option=f"{prefix}solver").value
@@ -292,8 +338,8 @@ def evaluate(
   scene_config: SceneConfig = SceneConfig(),
   backend: str = "mujoco",
   device: str = "cuda",
-  warp_tolerance: float | None = None,
-  warp_iterations: int | None = None,
+  warp_tolerance: float | str | None = None,
+  warp_iterations: int | str | None = None,
   warp_solver: str | None = None,
   warp_shared_moduli: bool = True,
   progress: bool = True,
@@ -319,14 +365,16 @@ def evaluate(
       where Warp's float32 CG did not hold C's pickups and its Newton is 20-30 x slower per
       world-step than CG; the README's 2e9 Pa figures).
     device: Warp device, "cuda" or "cpu".
-    warp_tolerance: constraint-solver tolerance [-] of the Warp model (None: the scene's, as on
-      MuJoCo C). Float32 contact solves are costly to push to 1e-6; see the README's figures.
-    warp_iterations: iteration cap [-] of the Warp model's solvers (None: the scene's, as on MuJoCo
-      C). A batch iterates until its slowest world stops, so one world at the cap sets every
-      world's step cost; the steps that reach it are counted per world (solver_warnings).
-    warp_solver: constraint solver of the Warp model, "cg" or "newton" (None: the scene's, as on
-      MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there on). Both
-      minimize the same convex problem; Newton takes far fewer iterations.
+    warp_tolerance: constraint-solver tolerance [-] of the Warp model; "scene": the scene's, as on
+      MuJoCo C (1e-6); None: SOFT_WARP_SOLVE's (1e-4) for soft units, the scene's for stiff ones.
+      Float32 contact solves are costly to push to 1e-6; see the README's figures.
+    warp_iterations: iteration cap [-] of the Warp model's solvers; "scene": the scene's (1,000);
+      None: SOFT_WARP_SOLVE's (50) for soft units, the scene's for stiff ones. A batch iterates
+      until its slowest world stops, so one world at the cap sets every world's step cost; the
+      steps that reach it are counted per world (solver_warnings).
+    warp_solver: constraint solver of the Warp model, "cg" or "newton" (None or "scene": the
+      scene's, as on MuJoCo C: CG below SceneConfig.newton_min_young, 1e8 Pa, Newton from there
+      on). Both minimize the same convex problem; Newton takes far fewer iterations.
     warp_shared_moduli: on Warp, the soft moduli's grasps as worlds of one batch per phase, each
       unit's worlds scaled to its modulus (backends.warp_moduli: exact in exact arithmetic);
       False: one battery per modulus, side by side.
@@ -358,7 +406,8 @@ def evaluate(
   if unused:
     notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
   if backend == "warp":
-    _notice_short_stiff_solve(warp_materials, scene_config, warp_iterations, warp_solver)
+    _notice_short_stiff_solve(warp_materials, scene_config, None if warp_iterations == SCENE else warp_iterations,
+                              None if warp_solver == SCENE else warp_solver)
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   for text in obj.notices:
     notice(text)
@@ -388,9 +437,14 @@ def evaluate(
     from mjdefgrasp.backends import warp as warp_backend
 
     config["warp_settings"] = warp_backend.hashed_settings()
-    # each option only when given, so earlier runs' hashes still resume
+    # each option only when given a value, so earlier runs' hashes still resume ("scene" is how
+    # every run without options was simulated before SOFT_WARP_SOLVE)
     options = {"warp_tolerance": warp_tolerance, "warp_iterations": warp_iterations, "warp_solver": warp_solver}
-    config.update({key: value for key, value in options.items() if value is not None})
+    config.update({key: value for key, value in options.items() if value not in (None, SCENE)})
+    soft_defaults = {key: value for key, value in dataclasses.asdict(SOFT_WARP_SOLVE).items()
+                     if value is not None and options[f"warp_{key}"] is None}
+    if soft_defaults and not all(is_stiff(m, scene_config) for m in warp_materials):
+      config["warp_soft_solve"] = soft_defaults
   config_hash = hashlib.sha256(json.dumps(config, sort_keys=True, default=_plain).encode()).hexdigest()
   store = ResultStore(out_dir, config_hash=config_hash)
   jobs = max(1, jobs or os.cpu_count() or 1)
@@ -412,8 +466,9 @@ def evaluate(
   if backend == "warp":
     _evaluate_on_warp(
       [t for t in tasks if t[0] in warp_units], scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device,
-      store, progress, total, n_nodes, n_elements, tolerance=warp_tolerance, iterations=warp_iterations,
-      solver=warp_solver, groups=warp_groups,
+      store, progress, total, n_nodes, n_elements, groups=warp_groups,
+      solves={unit_name(obj.name, m.young): warp_solve(warp_tolerance, warp_iterations, warp_solver,
+                                                      stiff=is_stiff(m, scene_config)) for m in warp_materials},
     )
     tasks = [t for t in tasks if t[0] not in warp_units]
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:
@@ -510,7 +565,7 @@ def warp_unit_groups(units: Sequence[str], materials: Sequence[Material], scene_
 
 def _evaluate_on_warp(
   tasks, scenes, grasp_set, by_unit, obj_name, protocol, dynamic, tests, device, store, progress, total, n_nodes,
-  n_elements, *, tolerance: float | None, iterations: int | None, solver: str | None, groups: list[list[str]],
+  n_elements, *, groups: list[list[str]], solves: dict[str, WarpSolve],
 ) -> None:
   """Every pending grasp of a group of units (warp_unit_groups: the soft moduli of the object) as
   one batch of worlds on MuJoCo Warp, each unit's worlds scaled to its modulus (backends.
@@ -518,7 +573,8 @@ def _evaluate_on_warp(
   warp_dynamic.battery_steps). The groups' batteries run side by side (warp.run_concurrently):
   one battery's batches of 50 to a few hundred worlds leave a large card mostly idle. Each
   group's grasps are saved as its battery ends, so a killed run keeps the groups that finished.
-  device: as evaluate resolved it (warp.resolve_device)."""
+  device: as evaluate resolved it (warp.resolve_device); solves: each unit's (warp_solve; one
+  group's units share theirs, all soft or one stiff unit)."""
   from mjdefgrasp.backends import warp as warp_backend
   from mjdefgrasp.backends import warp_dynamic
   from mjdefgrasp.backends import warp_moduli
@@ -536,8 +592,8 @@ def _evaluate_on_warp(
       warp_moduli.Members.stacked([prepared[u] for u in group], [len(ids[u]) for u in group]) if len(group) > 1
       else prepared[group[0]],
       grasp_set.poses[grasp_ids[k]], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-      device=device, tolerance=tolerance, iterations=iterations, solver=solver,
-      progress=progress and len(groups) == 1,  # the batches' bars of concurrent groups would interleave
+      device=device, tolerance=solves[group[0]].tolerance, iterations=solves[group[0]].iterations,
+      solver=solves[group[0]].solver, progress=progress and len(groups) == 1,  # the batches' bars of concurrent groups would interleave
     )
     for k, group in enumerate(groups)
   ]

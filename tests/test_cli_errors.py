@@ -198,7 +198,8 @@ def test_bad_timestep_one_line_exit_2_and_nothing_written(tmp_path, capsys, valu
 
 
 @pytest.mark.parametrize(
-  "option, value", [("warp-tolerance", "0"), ("warp-tolerance", "-1e-4"), ("warp-iterations", "0"), ("warp-iterations", "-3")]
+  "option, value", [("warp-tolerance", "0"), ("warp-tolerance", "-1e-4"), ("warp-iterations", "0"), ("warp-iterations", "-3"),
+                    ("warp-tolerance", "fast"), ("warp-iterations", "2.5")]  # a number or 'scene' only
 )
 def test_bad_warp_solver_setting(tmp_path, capsys, option, value):
   code, err = _run(capsys, ["eval", "prism", "--backend", "warp", "--device", "cpu", f"--{option}={value}",

@@ -92,9 +92,9 @@ def test_warp_shared_moduli_reaches_evaluate_only_when_set(tmp_path):
     ("units_per_gpu=1.5", "units_per_gpu must be a whole number, got 1.5"),
     ("jobs=true", "jobs must be a whole number, got True"),
     ("units_per_gpu=0", "units_per_gpu must be at least 1, got 0"),
-    ("warp.tolerance=0", "warp.tolerance must be a finite number > 0, got 0.0"),
+    ("warp.tolerance=0", "warp.tolerance must be a finite number > 0 or 'scene', got 0.0"),
     ("warp.tolerance=inf", "warp.tolerance cannot be inf"),
-    ("warp.iterations=0", "warp.iterations must be a whole number >= 1, got 0"),
+    ("warp.iterations=0", "warp.iterations must be a whole number >= 1 or 'scene', got 0"),
     ("warp.iterations=1.5", "warp.iterations cannot be 1.5"),
     ("warp.solver='pgs'", "warp.solver must be one of ['cg', 'newton'], got 'pgs'"),
     ("warp.tol=1e-4", "unknown setting warp.tol; known: tolerance, iterations, solver, shared_moduli"),
@@ -196,6 +196,19 @@ def test_warp_table_reaches_each_unit_and_the_hash(tmp_path, monkeypatch):
   for backend, expected in [(study.Backend.WARP, {"warp_tolerance": 1e-4, "warp_iterations": 100}), (study.Backend.MUJOCO, {})]:
     seen = _evaluate_kwargs(dataclasses.replace(config, backend=backend), tmp_path, monkeypatch)
     assert {key: value for key, value in seen.items() if key.startswith("warp_")} == expected
+
+
+def test_warp_scene_setting_reaches_evaluate_and_the_hash(tmp_path, monkeypatch):
+  # "scene" asks for the scene's solve where evaluate's soft default (tolerance 1e-4, cap 50) would apply
+  pytest.importorskip("mujoco_warp")
+  base = study.load_config(_write(tmp_path), overrides=["backend=warp"])
+  scene = study.load_config(_write(tmp_path), overrides=["backend=warp", "warp.tolerance='scene'", "warp.iterations='scene'"])
+  assert scene.warp == study.WarpSolverSettings(tolerance="scene", iterations="scene")
+  assert study.config_hash(scene) != study.config_hash(base)
+  seen = _evaluate_kwargs(scene, tmp_path, monkeypatch)
+  assert (seen["warp_tolerance"], seen["warp_iterations"]) == ("scene", "scene")
+  with pytest.raises(InputError, match="warp.tolerance must be a finite number > 0 or 'scene'"):
+    study.load_config(_write(tmp_path), overrides=["backend=warp", "warp.tolerance='fast'"])
 
 
 def _evaluate_kwargs(config: study.StudyConfig, tmp_path: pathlib.Path, monkeypatch) -> dict:

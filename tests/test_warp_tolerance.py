@@ -5,6 +5,7 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
+from mjdefgrasp import api  # noqa: E402
 from mjdefgrasp.api import evaluate  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 
@@ -18,30 +19,71 @@ SETTINGS = ("tolerance", "iterations", "solver")
 
 @pytest.fixture
 def seen(monkeypatch):
-  """The options evaluate hands the Warp battery, which then stops the run (_Stop)."""
-  options_seen = {}
+  """The options evaluate handed its latest Warp battery (and, under "calls", every battery's, in
+  order); the battery stops the run (_Stop) as it starts stepping."""
+  options_seen = {"calls": []}
 
   def battery(prepared, poses, protocol, **options):
     options_seen.update(options, nworld=len(poses))
-    raise _Stop
+    options_seen["calls"].append(options)
+
+    def stop():
+      raise _Stop
+      yield
+
+    return stop()
 
   monkeypatch.setattr(warp_dynamic, "battery_steps", battery)
   return options_seen
 
 
-@pytest.mark.parametrize("setting, value", [("tolerance", 1e-4), ("iterations", 100), ("solver", "newton")])
+def _soft_default(name: str):
+  return getattr(api.SOFT_WARP_SOLVE, name)
+
+
+@pytest.mark.parametrize("setting, value", [("tolerance", 1e-5), ("iterations", 100), ("solver", "newton")])
 def test_warp_solver_setting_reaches_the_battery_batch(seen, tmp_path, setting, value):
   others = [name for name in SETTINGS if name != setting]
   hashes = []
-  for given in (None, value):
+  for given, expected in ((None, _soft_default(setting)), (value, value), ("scene", None)):
     out = tmp_path / f"run_{given}"
     with pytest.raises(_Stop):
       evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", **{f"warp_{setting}": given}, out=out,
                progress=False)
-    assert seen[setting] == given and all(seen[name] is None for name in others) and seen["nworld"] == 2
+    assert seen[setting] == expected and seen["nworld"] == 2
+    assert all(seen[name] == _soft_default(name) for name in others)  # a soft unit: the others take the soft default
     hashes.append((out / "config.hash").read_text())
-  # a resumed run never mixes grasps simulated at another solver tolerance or iteration cap
-  assert hashes[0] != hashes[1]
+  # a resumed run never mixes grasps simulated at another solver tolerance or iteration cap; the
+  # soft default's solver is the scene's, so there None and "scene" are one run
+  default, given, scene = hashes
+  assert given not in (default, scene) and (default == scene) == (setting == "solver")
+
+
+def test_stiff_units_keep_the_scene_solve_where_none_is_given(seen, tmp_path):
+  # the soft default's cap of 50 would also bound a stiff unit's M+K solve (runaways at 2e9 Pa)
+  with pytest.raises(_Stop):
+    evaluate("prism", young=(2e5, 2e9), grasps=2, tests="pickup", backend="warp", device="cpu", out=tmp_path,
+             progress=False)
+  soft, stiff = seen["calls"]
+  assert [soft[name] for name in SETTINGS] == [_soft_default(name) for name in SETTINGS] == [1e-4, 50, None]
+  assert [stiff[name] for name in SETTINGS] == [None, None, None]
+
+
+def test_scene_runs_hash_as_runs_from_before_the_soft_default(seen, tmp_path, monkeypatch):
+  # every run without options was simulated at the scene's solve before SOFT_WARP_SOLVE: a run
+  # that asks for the scene's solve resumes such a run, one that takes the soft default does not
+  def run_hash(name: str, **options) -> str:
+    with pytest.raises(_Stop):
+      evaluate("prism", grasps=2, tests="pickup", backend="warp", device="cpu", out=tmp_path / name, progress=False,
+               **options)
+    return (tmp_path / name / "config.hash").read_text()
+
+  default = run_hash("default")
+  scene = run_hash("scene", warp_tolerance="scene", warp_iterations="scene")
+  monkeypatch.setattr(api, "SOFT_WARP_SOLVE", api.WarpSolve())  # as evaluate was before it
+  before = run_hash("before")
+  assert seen["calls"][-1]["tolerance"] is None and seen["calls"][-1]["iterations"] is None
+  assert scene == before != default
 
 
 def test_unknown_warp_solver_is_an_input_error(tmp_path):

@@ -50,7 +50,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from mjdefgrasp.api import evaluate, grasp_candidates  # noqa: E402
+from mjdefgrasp.api import SCENE, evaluate, grasp_candidates  # noqa: E402
 from mjdefgrasp.grasps.io import save_grasps  # noqa: E402
 from mjdefgrasp.material import Material  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
@@ -227,8 +227,10 @@ def main() -> None:
              + ("" if timestep is None else f"_dt{timestep:g}"))
     warp_common = {**common, "scene_config": common["scene_config"].with_timestep(timestep)}
     label += "_separate" if len(young) > 1 and args.warp_separate_moduli else ""
-    w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device, warp_tolerance=tolerance,
-                 warp_iterations=cap, warp_solver=solver, warp_shared_moduli=not args.warp_separate_moduli, **warp_common)
+    # the tool's None is the scene's setting (its runs and recorded commands predate evaluate's soft default)
+    w = evaluate(args.object, out=folder / f"w_{label}", backend="warp", device=args.device,
+                 warp_tolerance=SCENE if tolerance is None else tolerance, warp_iterations=SCENE if cap is None else cap,
+                 warp_solver=solver, warp_shared_moduli=not args.warp_separate_moduli, **warp_common)
     row = compare_moduli(c, w) if c is not None else dict(statuses_warp=w.status.value_counts().to_dict(), table=str(folder / f"w_{label}"))
     row.update(warp_tolerance=tolerance, warp_iterations=cap, warp_solver=solver, warp_timestep=timestep,
                warp_wall_s=time.perf_counter() - started)

@@ -28,12 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   )
   parser.add_argument("--device", default="cuda", choices=["cuda", "cpu"], help="Warp device (default cuda)")
   parser.add_argument(
-    "--warp-tolerance", type=float, default=None,
-    help="constraint-solver tolerance on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
+    "--warp-tolerance", type=_number_or_scene(float), default=None,
+    help="constraint-solver tolerance on MuJoCo Warp, or 'scene' (the scene's 1e-6, as on MuJoCo C);"
+         " default 1e-4 below E = 1e8 Pa (pickup parity with MuJoCo C checked on the GPU, README), the scene's from there on",
   )
   parser.add_argument(
-    "--warp-iterations", type=int, default=None,
-    help="solver iteration cap on MuJoCo Warp (default: the scene's, as on MuJoCo C)",
+    "--warp-iterations", type=_number_or_scene(int), default=None,
+    help="solver iteration cap on MuJoCo Warp, or 'scene' (the scene's 1,000, as on MuJoCo C);"
+         " default 50 below E = 1e8 Pa, the scene's from there on",
   )
   parser.add_argument(
     "--warp-solver", default=None,
@@ -53,6 +55,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPU cores)")
   parser.add_argument("--protocol", default="paper", choices=["paper", "reference"], help="paper values or the reference code's")
   parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _number_or_scene(kind: type):
+  """An argparse type: a `kind` value, else the text as given ('scene' is api.SCENE, the scene's
+  setting), which api.check_warp_options refuses in one line if it is neither."""
+
+  def parse(text: str):
+    try:
+      return kind(text)
+    except ValueError:
+      return text
+
+  return parse
 
 
 def _moduli(text: str | None) -> tuple[float, ...]:

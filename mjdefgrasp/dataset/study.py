@@ -88,19 +88,20 @@ class Backend(enum.Enum):
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class WarpSolverSettings:
   """The Warp backend's constraint solve, the study file's ``[warp]`` table (used only when
-  backend = warp). Each None keeps the scene's setting, as MuJoCo C runs it.
+  backend = warp). Each setting is evaluate's: a value, "scene" (the scene's, as MuJoCo C runs
+  it) or None (not given: api.SOFT_WARP_SOLVE's for soft moduli, the scene's for stiff ones).
 
   Attributes:
-    tolerance: constraint-solver tolerance [-] (scene: 1e-6).
-    iterations: solver iteration cap [-] (scene: 1,000). A batch iterates until its slowest
-      world stops, so the cap bounds every step's cost.
+    tolerance: constraint-solver tolerance [-] (scene: 1e-6; soft default 1e-4).
+    iterations: solver iteration cap [-] (scene: 1,000; soft default 50). A batch iterates until
+      its slowest world stops, so the cap bounds every step's cost.
     solver: "cg" or "newton" (scene: CG below E = 1e8 Pa, Newton from there on).
     shared_moduli: an evaluate call's soft moduli as worlds of one batch per phase (backends.
       warp_moduli; None: evaluate's default, shared); false: one battery per modulus.
   """
 
-  tolerance: float | None = None
-  iterations: int | None = None
+  tolerance: float | str | None = None
+  iterations: int | str | None = None
   solver: str | None = None
   shared_moduli: bool | None = None
 
@@ -437,8 +438,13 @@ def _replace(obj, overrides: dict, *, where: str, source: str):
 def _coerce(value, hint, *, name: str, source: str):
   bad = InputError(f"{source}: {name} cannot be {value!r}")
   options = typing.get_args(hint)
-  if type(None) in options and len(options) == 2:  # X | None: TOML has no null, so the value is an X
-    hint = next(option for option in options if option is not type(None))
+  if str in options and isinstance(value, str) and len(options) > 2:  # X | str | None: a word ("scene") the dataclass checks
+    return value
+  rest = [option for option in options if option not in (type(None), str)]
+  if type(None) in options and len(rest) == 1:  # X | None (or X | str | None): TOML has no null, so the value is an X
+    hint = rest[0]
+  elif type(None) in options and len(options) == 2:  # str | None
+    hint = str
   if isinstance(hint, type) and issubclass(hint, enum.Enum):
     try:
       return hint(value)
@@ -481,6 +487,14 @@ def config_hash(config: StudyConfig) -> str:
     plain["warp_settings"] = warp_backend.hashed_settings()
     if config.warp.evaluate_options():  # only when given, so earlier studies' hashes still resume
       plain["warp"] = dataclasses.asdict(config.warp)
+    from mjdefgrasp.api import SOFT_WARP_SOLVE
+
+    # the soft moduli's default solve (evaluate's, where a setting is not given): a study from
+    # before it simulated the scene's, so it must not resume into one that takes it
+    soft_defaults = {key: value for key, value in dataclasses.asdict(SOFT_WARP_SOLVE).items()
+                     if value is not None and getattr(config.warp, key) is None}
+    if soft_defaults:
+      plain["warp_soft_solve"] = soft_defaults
   if config.timestep is not None:  # the same
     plain["timestep"] = config.timestep
   return hashlib.sha256(json.dumps(plain, sort_keys=True, default=_plain).encode()).hexdigest()
@@ -1135,9 +1149,9 @@ def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit],
 
 
 def _warp_label(warp: WarpSolverSettings) -> str:
-  given = [f"{key} {getattr(warp, key):g}" if key == "tolerance" else f"{key} {getattr(warp, key)}"
+  given = [f"{key} {getattr(warp, key):g}" if isinstance(getattr(warp, key), float) else f"{key} {getattr(warp, key)}"
            for key in ("tolerance", "iterations", "solver") if getattr(warp, key) is not None]
-  return f" ({', '.join(given)})" if given else " (the scene's solver settings)"
+  return f" ({', '.join(given)})" if given else " (evaluate's default solve: tolerance 1e-4, cap 50 for soft moduli)"
 
 
 def _calls_label(config: StudyConfig, pending: list[Unit]) -> str:

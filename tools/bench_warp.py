@@ -329,7 +329,7 @@ def main() -> None:
                       help="also run the box at K of the paper's soft moduli (2e4, 2e5, 2e6 Pa) as one battery, each K given:"
                            " every batch holds all K moduli's grasps, each modulus's worlds scaled to it (backends.warp_moduli)")
   parser.add_argument("--shared-objects", type=int, nargs="+", default=[1], metavar="N",
-                      help="with --shared, also N objects' shared batteries at once, one CUDA stream each, each N given"
+                      help="with --shared, each K as N objects' shared batteries at once, one CUDA stream each, each N given"
                            " (default 1: the one shared battery)")
   parser.add_argument("--battery-tests", nargs="+", default=sorted(warp_dynamic.TESTS), choices=sorted(warp_dynamic.TESTS),
                       help="tests of the battery runs (default all four; the study is projected only then)")

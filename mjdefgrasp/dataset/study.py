@@ -1149,9 +1149,18 @@ def estimate_cost(config: StudyConfig, layout: StudyLayout, pending: list[Unit],
 
 
 def _warp_label(warp: WarpSolverSettings) -> str:
-  given = [f"{key} {getattr(warp, key):g}" if isinstance(getattr(warp, key), float) else f"{key} {getattr(warp, key)}"
-           for key in ("tolerance", "iterations", "solver") if getattr(warp, key) is not None]
-  return f" ({', '.join(given)})" if given else " (evaluate's default solve: tolerance 1e-4, cap 50 for soft moduli)"
+  from mjdefgrasp.api import SOFT_WARP_SOLVE
+
+  def text(key: str, value) -> str:
+    return f"{key} {value:g}" if isinstance(value, float) else f"{key} {value}"
+
+  keys = ("tolerance", "iterations", "solver")
+  given = [text(key, getattr(warp, key)) for key in keys if getattr(warp, key) is not None]
+  # what a soft modulus takes for each setting left out (the stiff ones take the scene's)
+  soft = [text(key, getattr(SOFT_WARP_SOLVE, key)) for key in keys
+          if getattr(warp, key) is None and getattr(SOFT_WARP_SOLVE, key) is not None]
+  parts = ([", ".join(given)] if given else []) + ([f"soft moduli's default {', '.join(soft)}"] if soft else [])
+  return f" ({'; '.join(parts)})" if parts else ""
 
 
 def _calls_label(config: StudyConfig, pending: list[Unit]) -> str:

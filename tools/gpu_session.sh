@@ -52,13 +52,15 @@
 #                                            # against the backend's graphs (tools/bench_capture.py; CAPTURE_ARGS adds options)
 #   bash tools/gpu_session.sh shared         # the 2e5 Pa battery alone, then 2e4, 2e5 and 2e6 Pa as $SHARED_CONCURRENT (3;
 #                                            # empty: none) batteries side by side, then as one battery whose batches hold all three
-#                                            # moduli's grasps (backends.warp_moduli); 2 ms, tolerance 1e-4, cap
-#                                            # $BATTERY_ITERATIONS (50); SHARED_ARGS adds options (e.g. --no-single-battery)
+#                                            # moduli's grasps (backends.warp_moduli); step $BATTERY_TIMESTEPS (0.002), tolerance
+#                                            # 1e-4, cap $BATTERY_ITERATIONS (50); SHARED_ARGS adds options (e.g.
+#                                            # --no-single-battery, or "--shared-objects 1 2": also two such batteries at once)
 #   bash tools/gpu_session.sh cmoduli        # MuJoCo C's pickup table of the prism's 50 grasps at 2e4, 2e5 and 2e6 Pa on
 #                                            # $C_JOBS (12) CPU cores, into .parity/prism50_soft (resumes; run it in the
 #                                            # background beside a GPU stage: `bash tools/gpu_session.sh cmoduli &`)
 #   bash tools/gpu_session.sh paritymoduli   # the prism's pickup parity at those moduli against that table: Warp with the
-#                                            # three moduli in one shared batch, then one battery each (2 ms, 1e-4, cap 50)
+#                                            # three moduli in one shared batch, then one battery each (step $PARITY_TIMESTEPS,
+#                                            # 0.002; 1e-4; cap $PARITY_CAPS, 50; the soft moduli's default is 0.001 and 50)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #

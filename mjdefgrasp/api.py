@@ -282,6 +282,15 @@ def warp_solve(tolerance: float | str | None, iterations: int | str | None, solv
                    solver=pick(solver, SOFT_WARP_SOLVE.solver))
 
 
+def soft_solve_defaults(tolerance: float | str | None, iterations: int | str | None, solver: str | None) -> dict:
+  """The SOFT_WARP_SOLVE settings a soft unit takes because these options were not given (None),
+  by name: what a run's and a study's hash record, since before SOFT_WARP_SOLVE such a run
+  simulated the scene's solve."""
+  given = {"tolerance": tolerance, "iterations": iterations, "solver": solver}
+  return {key: value for key, value in dataclasses.asdict(SOFT_WARP_SOLVE).items()
+          if value is not None and given[key] is None}
+
+
 def check_warp_options(tolerance: float | str | None, iterations: int | str | None, solver: str | None, *,
                        prefix: str = "--warp-") -> str | None:
   """Raises InputError for a Warp solver setting that makes no sense; returns the solver's name.
@@ -405,9 +414,10 @@ def evaluate(
                                       ("solver", warp_solver)) if value is not None and backend != "warp"]
   if unused:
     notice(f"the Warp solver settings ({', '.join(unused)}) are not used: this run is on MuJoCo C")
+  warp_stiff = [is_stiff(m, scene_config) for m in warp_materials]
   if backend == "warp":
-    _notice_short_stiff_solve(warp_materials, scene_config, None if warp_iterations == SCENE else warp_iterations,
-                              None if warp_solver == SCENE else warp_solver)
+    stiff_solve = warp_solve(warp_tolerance, warp_iterations, warp_solver, stiff=True)
+    _notice_short_stiff_solve(warp_materials, scene_config, stiff_solve.iterations, stiff_solve.solver)
   obj = load_object(object, scale=scale, tetra=TetraConfig(element_size=element_size))
   for text in obj.notices:
     notice(text)
@@ -441,9 +451,8 @@ def evaluate(
     # every run without options was simulated before SOFT_WARP_SOLVE)
     options = {"warp_tolerance": warp_tolerance, "warp_iterations": warp_iterations, "warp_solver": warp_solver}
     config.update({key: value for key, value in options.items() if value not in (None, SCENE)})
-    soft_defaults = {key: value for key, value in dataclasses.asdict(SOFT_WARP_SOLVE).items()
-                     if value is not None and options[f"warp_{key}"] is None}
-    if soft_defaults and not all(is_stiff(m, scene_config) for m in warp_materials):
+    soft_defaults = soft_solve_defaults(warp_tolerance, warp_iterations, warp_solver)
+    if soft_defaults and not all(warp_stiff):
       config["warp_soft_solve"] = soft_defaults
   config_hash = hashlib.sha256(json.dumps(config, sort_keys=True, default=_plain).encode()).hexdigest()
   store = ResultStore(out_dir, config_hash=config_hash)
@@ -467,8 +476,8 @@ def evaluate(
     _evaluate_on_warp(
       [t for t in tasks if t[0] in warp_units], scenes, grasp_set, by_unit, obj.name, protocol, dynamic, tests, device,
       store, progress, total, n_nodes, n_elements, groups=warp_groups,
-      solves={unit_name(obj.name, m.young): warp_solve(warp_tolerance, warp_iterations, warp_solver,
-                                                      stiff=is_stiff(m, scene_config)) for m in warp_materials},
+      solves={unit_name(obj.name, m.young): warp_solve(warp_tolerance, warp_iterations, warp_solver, stiff=stiff)
+              for m, stiff in zip(warp_materials, warp_stiff)},
     )
     tasks = [t for t in tasks if t[0] not in warp_units]
   with _Executor(jobs) as executor, _progress(total, total - len(tasks), progress, f"{obj.name} grasps") as bar:

@@ -438,13 +438,12 @@ def _replace(obj, overrides: dict, *, where: str, source: str):
 def _coerce(value, hint, *, name: str, source: str):
   bad = InputError(f"{source}: {name} cannot be {value!r}")
   options = typing.get_args(hint)
-  if str in options and isinstance(value, str) and len(options) > 2:  # X | str | None: a word ("scene") the dataclass checks
-    return value
-  rest = [option for option in options if option not in (type(None), str)]
-  if type(None) in options and len(rest) == 1:  # X | None (or X | str | None): TOML has no null, so the value is an X
-    hint = rest[0]
-  elif type(None) in options and len(options) == 2:  # str | None
-    hint = str
+  if type(None) in options:  # X | None, or X | str | None: TOML has no null, so the value is an X or a word
+    if str in options and isinstance(value, str):
+      return value  # a word ("scene"), which the dataclass checks
+    kinds = [option for option in options if option not in (type(None), str)] or [str]
+    if len(kinds) == 1:
+      hint = kinds[0]
   if isinstance(hint, type) and issubclass(hint, enum.Enum):
     try:
       return hint(value)
@@ -487,12 +486,11 @@ def config_hash(config: StudyConfig) -> str:
     plain["warp_settings"] = warp_backend.hashed_settings()
     if config.warp.evaluate_options():  # only when given, so earlier studies' hashes still resume
       plain["warp"] = dataclasses.asdict(config.warp)
-    from mjdefgrasp.api import SOFT_WARP_SOLVE
+    from mjdefgrasp.api import soft_solve_defaults
 
     # the soft moduli's default solve (evaluate's, where a setting is not given): a study from
     # before it simulated the scene's, so it must not resume into one that takes it
-    soft_defaults = {key: value for key, value in dataclasses.asdict(SOFT_WARP_SOLVE).items()
-                     if value is not None and getattr(config.warp, key) is None}
+    soft_defaults = soft_solve_defaults(config.warp.tolerance, config.warp.iterations, config.warp.solver)
     if soft_defaults:
       plain["warp_soft_solve"] = soft_defaults
   if config.timestep is not None:  # the same

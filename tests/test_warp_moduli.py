@@ -8,6 +8,7 @@ two-modulus batch against each modulus's own batch, and evaluate's wiring of it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import mujoco
@@ -16,7 +17,7 @@ import pytest
 
 from mjdefgrasp import InputError
 from mjdefgrasp.material import Material
-from mjdefgrasp.protocol.dynamic import DynamicConfig, DynamicTest, ReorientConfig
+from mjdefgrasp.protocol.dynamic import DynamicTest, ReorientConfig
 from mjdefgrasp.scene.build import SceneConfig, build_scene
 
 wp = pytest.importorskip("warp")
@@ -29,6 +30,8 @@ from mjdefgrasp.backends import warp_dynamic  # noqa: E402
 from mjdefgrasp.backends import warp_moduli  # noqa: E402
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
 from test_backend_warp import CPU_ITERATIONS, CONTINUOUS, POSES, PROTOCOL, box_object  # noqa: E402
+from test_backend_warp_dynamic import DYNAMIC as DIRECTION_DYNAMIC  # noqa: E402
+from test_backend_warp_dynamic import SIZES  # noqa: E402  (room for the turning box's contacts: no re-run)
 
 SOFT, STIFF = 2e5, 2e6
 FINGER_FORCE = 5.0  # [N], each finger motor's control: the fingers close and press the pads' range ends
@@ -179,9 +182,8 @@ def test_stress_of_a_shape_is_linear_in_young(box, model):
 # -- the dynamic tests' direction batches ------------------------------------------------------
 # A short reorientation (one recorded angle, 22.5°) keeps the CPU device's turning cheap; the
 # scaling under test is per world and does not depend on how far the hand turns.
-DYNAMIC = DynamicConfig(fork_delay=0.03, reorient=ReorientConfig(angles=(np.pi / 8,)))
+DYNAMIC = dataclasses.replace(DIRECTION_DYNAMIC, reorient=ReorientConfig(angles=(np.pi / 8,)))
 DIRECTIONS = [0, 8]
-SIZES = warp_backend.BufferSizes(nconmax=300, nccdmax=300, njmax=1000)  # room for the turning box's contacts: no re-run
 
 
 @pytest.fixture(scope="module")

@@ -54,8 +54,9 @@ import mujoco_warp as mjw
 from mujoco_warp._src.types import ContactType, OverflowType
 
 from mjdefgrasp.backends import mujoco_c
-from mjdefgrasp.backends import warp_kernels as kernels
+from mjdefgrasp.backends import warp_efm
 from mjdefgrasp.backends import warp_init
+from mjdefgrasp.backends import warp_kernels as kernels
 from mjdefgrasp.backends import warp_moduli
 from mjdefgrasp.dataset.schema import GraspStatus
 from mjdefgrasp.elasticity import warp_passive
@@ -150,7 +151,10 @@ def hashed_settings() -> dict:
 def put_warp_model(model: mujoco.MjModel):
   """MuJoCo Warp's Model of `model` with the backend's float32 settings: overflows are read from
   d.overflow and handled, not printed, and the convex collider's tolerance is at least
-  WARP_CCD_TOLERANCE (as put_model itself floors the constraint solver's tolerance)."""
+  WARP_CCD_TOLERANCE (as put_model itself floors the constraint solver's tolerance). MuJoCo Warp's
+  effective-metric product and M+K solve are warp_efm's (the same results, fewer and cheaper
+  kernels; warp_efm.install_default)."""
+  warp_efm.install_default()
   m = mjw.put_model(model)
   m.opt.warn_overflow = 0
   m.opt.ccd_tolerance.fill_(max(float(model.opt.ccd_tolerance), WARP_CCD_TOLERANCE))

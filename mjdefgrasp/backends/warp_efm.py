@@ -1,0 +1,345 @@
+"""Two of MuJoCo Warp's effective-metric routines in cheaper forms with MuJoCo Warp's results.
+
+Under the discrete integrator (which MuJoCo's flex elasticity needs) every step first solves
+M̂ qacc_smooth = b by PCG, M̂ = M + h D + h² K the effective metric (`derivative.eff_solve`), then
+the constraint solve, and each iteration of either multiplies a vector by M̂
+(`derivative.eff_mul_m`). On the GPU these dominate a batch's step (README, Figures).
+
+* The K product (`k_product`). MuJoCo Warp's `_eff_mul_diag_and_csr` runs one thread per (world,
+  dof), each walking its CSR row of K: the 32 threads of a warp read 32 rows about 34 entries
+  apart, every entry a memory transaction of its own; at 336 worlds of the 312-node box in contact
+  it was 30.8 % of a step's GPU time on an H100. Here LANES threads read a row side by side and a
+  tile reduction adds their partial sums, ROWS rows to a thread block. MuJoCo Warp's own launch
+  keeps its diagonal term (the same launch, dim and arguments) and the K part follows as one tiled
+  launch: the product changes by float32 summation order only.
+* The M+K solve only where it is read (`solve_where_used`). With warm starts on, MuJoCo Warp's
+  constraint solve starts a world that has constraint rows from qacc_warmstart and never reads its
+  qacc_smooth (`solver._solve_init_dof`; noslip, the other reader, is off under the discrete
+  integrator): the PCG's work for those worlds, every world with the hand in contact or the object
+  on the platform, is thrown away. `eff_solve_where_used` leaves them out, so their steps are bit
+  for bit MuJoCo Warp's, and starts the others from their previous solution where that is closer
+  than MuJoCo Warp's 0, to MuJoCo Warp's stopping rule and cap.
+
+`install()` puts both into MuJoCo Warp for the process (module attributes that MuJoCo Warp looks
+up at call time; pyproject keeps mujoco-warp on the 4.0 line these were read from), and
+`backends.warp.put_warp_model` does so by default; `restore()` gives MuJoCo Warp's own back, for a
+benchmark's baseline. tests/test_warp_efm.py checks both against MuJoCo Warp's forms.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+from mujoco_warp._src import derivative
+from mujoco_warp._src.types import MJ_MINVAL, DeterminismType, DisableBit, EnableBit, IntegratorType, SolverType
+
+# what install() replaces, as MuJoCo Warp defines them
+_MUJOCO_WARP = dict(_eff_mul_diag_and_csr=derivative._eff_mul_diag_and_csr, eff_mul_m=derivative.eff_mul_m,
+                    eff_solve=derivative.eff_solve)
+
+LANES = 8  # threads reading one CSR row side by side: rows average ~34 entries for 3D flex stiffness
+ROWS = 16  # rows per thread block (block of LANES * ROWS threads)
+
+
+@functools.cache
+def diagonal_kernel(check_skip: bool):
+  """MuJoCo Warp's `_eff_mul_diag_and_csr` signature, its diagonal term only."""
+
+  @wp.kernel(module="unique", enable_backward=False)
+  def kernel(
+      efm_K_rownnz: wp.array(dtype=int),
+      efm_K_rowadr: wp.array(dtype=int),
+      efm_K_colind: wp.array(dtype=int),
+      efm_diag_in: wp.array2d(dtype=float),
+      efm_K_val_in: wp.array2d(dtype=float),
+      vec_in: wp.array2d(dtype=float),
+      skip_in: wp.array(dtype=bool),
+      res_out: wp.array2d(dtype=float),
+  ):
+    worldid, dofid = wp.tid()
+    if wp.static(check_skip):
+      if skip_in[worldid]:
+        return
+    res_out[worldid, dofid] += efm_diag_in[worldid, dofid] * vec_in[worldid, dofid]
+
+  return kernel
+
+
+@functools.cache
+def csr_kernel(check_skip: bool, lanes: int, rows: int):
+  """res[w, r] += Σ_j K_val[w, rowadr[r] + j] · vec[w, colind[rowadr[r] + j]]: `lanes` threads a
+  row, `rows` rows a block (launch_tiled over (nworld, ceil(nv / rows)), block_dim lanes · rows)."""
+
+  @wp.kernel(module="unique", enable_backward=False)
+  def kernel(
+      nv: int,
+      efm_K_rownnz: wp.array(dtype=int),
+      efm_K_rowadr: wp.array(dtype=int),
+      efm_K_colind: wp.array(dtype=int),
+      efm_K_val_in: wp.array2d(dtype=float),
+      vec_in: wp.array2d(dtype=float),
+      skip_in: wp.array(dtype=bool),
+      res_out: wp.array2d(dtype=float),
+  ):
+    worldid, blockid, thread = wp.tid()
+    if wp.static(check_skip):
+      if skip_in[worldid]:  # the same for the whole block: the reduction below sees every thread or none
+        return
+    row = blockid * rows + thread // lanes
+    lane = thread % lanes
+    partial = float(0.0)
+    if row < nv:
+      n = efm_K_rownnz[row]
+      adr = efm_K_rowadr[row]
+      for j in range(lane, n, lanes):
+        partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
+    sums = wp.tile_sum(wp.tile_reshape(wp.tile(partial), shape=(rows, lanes)), axis=1)
+    if lane == 0 and row < nv:
+      res_out[worldid, row] += sums[thread // lanes]
+
+  return kernel
+
+
+def csr_launch(nv: int, rownnz, rowadr, colind, val, vec, skip, res, *, check_skip: bool,
+               lanes: int = LANES, rows: int = ROWS) -> None:
+  """Adds K · vec to res, shapes (nworld, nv) [K's units × vec's]."""
+  if not wp.get_device(vec.device).is_cuda:
+    lanes = rows = 1  # a CPU block is one thread wide (Warp's CPU tile semantics): a row to a block
+  wp.launch_tiled(
+      csr_kernel(check_skip, lanes, rows),
+      dim=(vec.shape[0], (nv + rows - 1) // rows),
+      inputs=[nv, rownnz, rowadr, colind, val, vec, skip],
+      outputs=[res],
+      block_dim=lanes * rows,
+  )
+
+
+def _coalesced_eff_mul_m(original):
+  @functools.wraps(original)
+  def eff_mul_m(m, d, res, vec, skip=None, efm_con=None, flex_scratch=None):
+    original(m, d, res, vec, skip=skip, efm_con=efm_con, flex_scratch=flex_scratch)
+    if m.opt.integrator == IntegratorType.DISCRETE and m.nefmK > 0:
+      check_skip = skip is not None
+      csr_launch(m.nv, m.efm_K_rownnz, m.efm_K_rowadr, m.efm_K_colind, d.efm_K_val, vec,
+                 skip if check_skip else m.body_is_free, res, check_skip=check_skip)
+      if m.opt.enableflags & EnableBit.SLEEP:  # MuJoCo Warp's product ends by zeroing sleeping dofs
+        wp.launch(derivative._zero_sleeping_dofs, dim=(d.nworld, m.nv), inputs=[m.dof_treeid, d.tree_awake], outputs=[res])
+
+  return eff_mul_m
+
+
+def installed() -> dict[str, bool]:
+  """Which of warp_efm's forms MuJoCo Warp runs in this process."""
+  return dict(k_product=derivative.eff_mul_m is not _MUJOCO_WARP["eff_mul_m"],
+              solve_where_used=derivative.eff_solve is not _MUJOCO_WARP["eff_solve"])
+
+
+_chosen = False  # whether install() or restore() was called: install_default() then leaves the choice alone
+
+
+def install_default() -> None:
+  """Both forms, unless this process already chose (a benchmark's MuJoCo Warp baseline calls
+  restore() before it builds a batch); put_warp_model calls it."""
+  if not _chosen:
+    install()
+
+
+def install(*, k_product: bool = True, solve_where_used: bool = True) -> None:
+  """Puts warp_efm's forms into MuJoCo Warp for the process: the coalesced K product
+  (`k_product`) and the M+K solve only where the constraint solve reads it (`solve_where_used`); a form
+  left False is MuJoCo Warp's own. Launches captured in a CUDA graph keep the form they were
+  captured with."""
+  restore()
+  if k_product:
+    derivative._eff_mul_diag_and_csr = diagonal_kernel
+    derivative.eff_mul_m = _coalesced_eff_mul_m(_MUJOCO_WARP["eff_mul_m"])
+  if solve_where_used:
+    derivative.eff_solve = functools.wraps(_MUJOCO_WARP["eff_solve"])(
+        functools.partial(eff_solve_where_used, original=_MUJOCO_WARP["eff_solve"]))
+
+
+def restore() -> None:
+  """MuJoCo Warp's own product and solve."""
+  global _chosen
+  _chosen = True
+  for name, value in _MUJOCO_WARP.items():
+    setattr(derivative, name, value)
+
+
+def reset() -> None:
+  """MuJoCo Warp's own forms until the next put_warp_model, which installs the default again."""
+  global _chosen
+  restore()
+  _chosen = False
+
+
+# --- the M+K solve only where the constraint solve reads it, warm-started -----------------------
+
+@wp.kernel(module="unique", enable_backward=False)
+def _constrained(nefc_in: wp.array(dtype=int), efm_done_out: wp.array(dtype=bool), efm_nsolving_out: wp.array(dtype=int)):
+  """A world with constraint rows needs no qacc_smooth: done before the solve starts."""
+  worldid = wp.tid()
+  constrained = nefc_in[worldid] > 0
+  efm_done_out[worldid] = constrained
+  if constrained:
+    wp.atomic_sub(efm_nsolving_out, 0, 1)
+
+
+@wp.kernel(module="unique", enable_backward=False)
+def _start_tiled(
+    nv: int,
+    rhs_in: wp.array2d(dtype=float),
+    ax0_in: wp.array2d(dtype=float),
+    efm_done_in: wp.array(dtype=bool),
+    qacc_out: wp.array2d(dtype=float),
+    efm_r_out: wp.array2d(dtype=float),
+    efm_bn_out: wp.array(dtype=float),
+    efm_rr_out: wp.array(dtype=float),
+):
+  """r = b − M̂ x0, x0 the previous step's qacc_smooth, where that start is better than 0
+  (||r|| < ||b||); otherwise (a fork's stale row, a diverged world) MuJoCo Warp's cold start,
+  x0 = 0 and r = b. A world already done gets qacc_smooth = 0 and r = 0 (never read)."""
+  worldid, tid = wp.tid()
+  block = wp.block_dim()
+  if efm_done_in[worldid]:
+    for dofid in range(tid, nv, block):
+      qacc_out[worldid, dofid] = 0.0
+      efm_r_out[worldid, dofid] = 0.0
+    return
+  bb = float(0.0)
+  rr = float(0.0)
+  for dofid in range(tid, nv, block):
+    b = rhs_in[worldid, dofid]
+    r = b - ax0_in[worldid, dofid]
+    bb += b * b
+    rr += r * r
+  bn = wp.tile_reduce(wp.add, wp.tile(bb, preserve_type=True))[0]
+  rn = wp.tile_reduce(wp.add, wp.tile(rr, preserve_type=True))[0]
+  warm = rn < bn  # False for NaN
+  for dofid in range(tid, nv, block):
+    b = rhs_in[worldid, dofid]
+    if warm:
+      efm_r_out[worldid, dofid] = b - ax0_in[worldid, dofid]
+    else:
+      efm_r_out[worldid, dofid] = b
+      qacc_out[worldid, dofid] = 0.0
+  if tid == 0:
+    efm_bn_out[worldid] = bn
+    efm_rr_out[worldid] = wp.where(warm, rn, bn)
+
+
+@wp.kernel(module="unique", enable_backward=False)
+def _init_tiled(
+    nv: int,
+    opt_tolerance: wp.array(dtype=float),
+    efm_r_in: wp.array2d(dtype=float),
+    efm_z_in: wp.array2d(dtype=float),
+    efm_bn_in: wp.array(dtype=float),
+    efm_rr_in: wp.array(dtype=float),
+    efm_p_out: wp.array2d(dtype=float),
+    efm_rz_out: wp.array(dtype=float),
+    efm_done_out: wp.array(dtype=bool),
+    efm_nsolving_out: wp.array(dtype=int),
+):
+  """p = z, rz = r·z; a world whose start already meets MuJoCo Warp's stopping rule
+  (||r||² < max(tol, 1e-5)² ||b||², `_pcg_pAp_step_and_check_tiled`), or whose b = 0, is done."""
+  worldid, tid = wp.tid()
+  if efm_done_out[worldid]:
+    return
+  block = wp.block_dim()
+  rz = float(0.0)
+  for dofid in range(tid, nv, block):
+    z = efm_z_in[worldid, dofid]
+    efm_p_out[worldid, dofid] = z
+    rz += efm_r_in[worldid, dofid] * z
+  rz_sum = wp.tile_reduce(wp.add, wp.tile(rz, preserve_type=True))[0]
+  if tid == 0:
+    efm_rz_out[worldid] = rz_sum
+    tol = wp.max(opt_tolerance[worldid % opt_tolerance.shape[0]], 1e-5)
+    bn = efm_bn_in[worldid]
+    done = bn <= MJ_MINVAL or efm_rr_in[worldid] < tol * tol * bn
+    efm_done_out[worldid] = done
+    if done:
+      wp.atomic_sub(efm_nsolving_out, 0, 1)
+
+
+def solve_where_used_applies(m, d) -> bool:
+  """Whether the constraint solve reads qacc_smooth only in worlds without constraint rows
+  (mujoco_warp solver._solve_init_dof: with warm starts on, a world with rows starts from
+  qacc_warmstart; noslip, the other reader, is off), and the model is on MuJoCo Warp's PCG path
+  that eff_solve_where_used re-implements: flex stiffness, no sleeping trees, no rods, no
+  atomics determinism (its LD scratch)."""
+  return (m.opt.integrator == IntegratorType.DISCRETE and m.nefmK > 0 and m.nflexrodedge == 0
+          and m.opt.solver in (SolverType.CG, SolverType.NEWTON) and m.opt.noslip_iterations == 0
+          and not (m.opt.disableflags & DisableBit.WARMSTART) and d.njmax > 0 and m.opt.iterations > 0
+          and not (m.opt.enableflags & EnableBit.SLEEP)
+          and not (m.opt.disableflags & DisableBit.SPRING and m.opt.disableflags & DisableBit.DAMPER)
+          and not (m.opt.deterministic & DeterminismType.ATOMICS))
+
+
+def eff_solve_where_used(m, d, qacc, qfrc=None, *, original=None):
+  """MuJoCo Warp's `eff_solve` (PCG on M̂ qacc = b: the discrete integrator's smooth
+  acceleration) for the worlds whose constraint solve reads it, those without constraint rows,
+  started from the previous step's solution where that is closer than 0.
+
+  With warm starts on, MuJoCo Warp's constraint solve starts a world with constraint rows from
+  qacc_warmstart and never reads its qacc_smooth (solver._solve_init_dof), so those worlds are
+  left out of the PCG: their steps are bit for bit MuJoCo Warp's, their qacc_smooth is 0. The
+  others keep MuJoCo Warp's stopping rule and iteration cap, so their answer meets the same
+  tolerance. qacc: qacc_smooth [m/s² or rad/s²], shape (nworld, nv), read as the start."""
+  if qfrc is not None or not solve_where_used_applies(m, d):
+    return original(m, d, qacc, qfrc)
+  nworld, nv = d.nworld, m.nv
+  efm_r = wp.empty((nworld, nv), dtype=float)
+  efm_z = wp.empty((nworld, nv), dtype=float)
+  efm_p = wp.empty((nworld, nv), dtype=float)
+  efm_Ap = wp.empty((nworld, nv), dtype=float)
+  efm_rz = wp.empty(nworld, dtype=float)
+  efm_bn = wp.empty(nworld, dtype=float)
+  efm_rr = wp.empty(nworld, dtype=float)
+  efm_done = wp.empty(nworld, dtype=bool)
+  efm_nsolving = wp.empty(1, dtype=int)
+  efm_iter = wp.empty(1, dtype=int)
+  rhs = wp.empty((nworld, nv), dtype=float)
+  wp.launch(derivative._eff_rhs, dim=(nworld, nv),
+            inputs=[m.opt.enableflags, m.dof_treeid, d.tree_awake, d.qfrc_smooth, d.efm_c, d.efm_ca], outputs=[rhs])
+  efm_nsolving.fill_(nworld)
+  efm_iter.zero_()
+  wp.launch(_constrained, dim=nworld, inputs=[d.nefc], outputs=[efm_done, efm_nsolving])
+  efm_con, flex_scratch = derivative.eff_mul_m_scratch(m, d)
+  derivative.eff_mul_m(m, d, efm_Ap, qacc, skip=efm_done, efm_con=efm_con, flex_scratch=flex_scratch)
+  block = m.block_dim.eff_pcg
+  wp.launch_tiled(_start_tiled, dim=nworld, inputs=[nv, rhs, efm_Ap, efm_done], outputs=[qacc, efm_r, efm_bn, efm_rr],
+                  block_dim=block)
+  derivative.eff_prec(m, d, efm_z, efm_r)
+  wp.launch_tiled(_init_tiled, dim=nworld, inputs=[nv, m.opt.tolerance, efm_r, efm_z, efm_bn, efm_rr],
+                  outputs=[efm_p, efm_rz, efm_done, efm_nsolving], block_dim=block)
+  max_it = m.opt.iterations
+
+  def iteration():  # MuJoCo Warp's PCG iteration (derivative.eff_solve's _pcg_iteration)
+    derivative.eff_mul_m(m, d, efm_Ap, efm_p, skip=efm_done, efm_con=efm_con, flex_scratch=flex_scratch)
+    wp.launch_tiled(derivative._pcg_pAp_step_and_check_tiled, dim=nworld,
+                    inputs=[nv, m.opt.tolerance, efm_p, efm_Ap, efm_rz, efm_bn, efm_done],
+                    outputs=[qacc, efm_r, efm_done, efm_nsolving], block_dim=block)
+    derivative.eff_prec(m, d, efm_z, efm_r)
+    wp.launch_tiled(derivative._pcg_beta_and_p_update_tiled, dim=nworld,
+                    inputs=[nv, efm_r, efm_z, efm_rz, efm_done, max_it],
+                    outputs=[efm_p, efm_rz, efm_nsolving, efm_iter], block_dim=block)
+    if _pcg_tally is not None:
+      _pcg_tally(efm_done)
+
+  device = wp.get_device()
+  if m.opt.graph_conditional and device.is_cuda:
+    wp.capture_while(efm_nsolving, while_body=iteration)
+  elif device.is_cuda or device.is_capturing:  # a recording replays a fixed loop, as MuJoCo Warp's
+    for _ in range(max_it):
+      iteration()
+  else:  # eager on the CPU, where reading the count costs no sync: stop as a CUDA graph's loop does
+    for _ in range(max_it):
+      if efm_nsolving.numpy()[0] <= 0:
+        break
+      iteration()
+
+
+_pcg_tally = None  # a diagnostic hook for tools: called with efm_done after each PCG iteration

@@ -67,6 +67,7 @@ except ImportError as missing:
 from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
+from mjdefgrasp.backends import warp_efm  # noqa: E402
 from mjdefgrasp.backends import warp_moduli  # noqa: E402
 from mjdefgrasp.material import PAPER_MODULI, Material  # noqa: E402
 from mjdefgrasp.mesh import io  # noqa: E402
@@ -340,8 +341,13 @@ def main() -> None:
                       help="with --concurrent, the concurrent batteries' steps between host checks (default 50, the battery's)")
   parser.add_argument("--no-single-battery", action="store_true",
                       help="with --concurrent, skip the single battery (its baseline measured by an earlier run on the same machine)")
+  parser.add_argument("--mujoco-warp-solve", action="store_true",
+                      help="MuJoCo Warp's own effective-metric product and M+K solve instead of backends.warp_efm's"
+                           " (the backend's default): the baseline of what warp_efm saves")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
+  if args.mujoco_warp_solve:
+    warp_efm.restore()
   if args.device == "cuda" and not warp_backend.cuda_available():
     _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
   if args.quick:
@@ -360,8 +366,10 @@ def main() -> None:
 
   device_name = wp.get_device(args.device).name if args.device == "cuda" else platform.processor()
   out = dict(card=device_name, cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
-             versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={})
-  print(f"device: {device_name}; CPU cores: {os.cpu_count()}")
+             versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={},
+             effective_metric="mujoco_warp" if args.mujoco_warp_solve else "warp_efm")
+  print(f"device: {device_name}; CPU cores: {os.cpu_count()}; effective-metric product and M+K solve:"
+        f" {out['effective_metric']}")
   folder = pathlib.Path(tempfile.mkdtemp())
   for name, timestep in [(n, t) for n in args.objects for t in args.timestep]:
     counts = OBJECTS[name]

@@ -44,6 +44,7 @@ from count_launches import LaunchCounter  # noqa: E402
 from mujoco_warp._src import types as mjw_types  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_efm  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 from mjdefgrasp.scene.build import SceneConfig  # noqa: E402
 
@@ -72,8 +73,25 @@ def block_dim_set(text: str) -> dict[str, int]:
   return overrides
 
 
-def label(overrides: dict[str, int]) -> str:
+# pseudo-sets: MuJoCo Warp's block_dim defaults with backends.warp_efm's forms installed
+EFM_FORMS = {
+    "warp_efm k_product": dict(k_product=True, solve_where_used=False),
+    "warp_efm solve_where_used": dict(k_product=False, solve_where_used=True),
+    "warp_efm both": dict(k_product=True, solve_where_used=True),
+}
+
+
+def label(overrides: dict[str, int] | str) -> str:
+  if isinstance(overrides, str):
+    return overrides
   return ",".join(f"{k}={v}" for k, v in overrides.items()) or "defaults"
+
+
+def install(overrides: dict[str, int] | str) -> None:
+  if isinstance(overrides, str):
+    warp_efm.install(**EFM_FORMS[overrides])
+  else:
+    warp_efm.restore()
 
 
 def kernel_profile(batch, steps: int) -> tuple[dict, float]:
@@ -119,6 +137,8 @@ def main() -> None:
   parser.add_argument("--top", type=int, default=15, help="kernels listed (default 15)")
   parser.add_argument("--block-dim", type=block_dim_set, nargs="*", default=[], metavar="NAME=VALUE[,...]",
                       help="block_dim sets timed against MuJoCo Warp's defaults")
+  parser.add_argument("--efm", action="store_true",
+                      help="also time the step with each of backends.warp_efm's forms, and profile it with both")
   parser.add_argument("--json", type=pathlib.Path, help="write the figures here")
   args = parser.parse_args()
   if min(min(args.nworld), args.steps, args.repeats, args.iterations, args.top) < 1 or args.warmup < 0 or not args.tolerance > 0:
@@ -141,15 +161,23 @@ def main() -> None:
         _fail(f"buffer overflow {overflow:#x} in the warm-up at {nworld} worlds: this tool does not re-run")
       head = (f"box300, {nworld} worlds on {args.device}, step {1e3 * config.timestep:g} ms, tolerance {args.tolerance:g},"
               f" cap {args.iterations}, {args.steps} steps")
-      row = dict(nworld=nworld, timestep=config.timestep, tolerance=args.tolerance, iterations=args.iterations, steps=args.steps)
+      # the solve's size after the warm-up: what every iteration's kernels work through per world
+      nefc = batch.d.nefc.numpy()
+      ncon = int(batch.d.nacon.numpy()[0]) / nworld
+      print(f"{head}: after the warm-up {ncon:.1f} contacts and {nefc.mean():.0f} constraint rows per world"
+            f" (most {nefc.max()}), nv {batch.m.nv}")
+      row = dict(nworld=nworld, timestep=config.timestep, tolerance=args.tolerance, iterations=args.iterations, steps=args.steps,
+                 contacts_per_world=ncon, constraint_rows_mean=float(nefc.mean()), constraint_rows_max=int(nefc.max()))
       defaults = dataclasses.replace(batch.m.block_dim)
-      sets = [{}] + list(args.block_dim)
+      sets = [{}] + list(args.block_dim) + (list(EFM_FORMS) if args.efm else [])
       graphs = []
       for overrides in sets:
-        batch.m.block_dim = dataclasses.replace(defaults, **overrides)
+        install(overrides)
+        batch.m.block_dim = dataclasses.replace(defaults, **({} if isinstance(overrides, str) else overrides))
         batch._chunk(warp_backend.CHECK_EVERY)  # loads (compiles) the set's kernel variants before a capture
         wp.synchronize()
         graphs.append(captured(batch, args.steps) if args.device == "cuda" else None)
+      warp_efm.restore()
       batch.m.block_dim = defaults
       if args.device == "cuda":
         # what a batch's host loop pays before its graph replays: its first chunk runs eagerly
@@ -180,6 +208,15 @@ def main() -> None:
         print("  kernels with the most GPU time:")
         for name, ms in sorted(by_kernel.items(), key=lambda kv: -kv[1])[: args.top]:
           print(f"  {ms:8.3f} ms  {100 * ms / gpu:5.1f} %  {name}")
+        if args.efm:
+          install("warp_efm both")
+          efm_kernels, efm_launches = kernel_profile(batch, args.steps)
+          warp_efm.restore()
+          efm_gpu = sum(efm_kernels.values())
+          print(f"  with warp_efm both: {efm_launches:,.0f} launches per step, kernels' GPU time {efm_gpu:.2f} ms per step; the most:")
+          for name, ms in sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: args.top]:
+            print(f"  {ms:8.3f} ms  {100 * ms / efm_gpu:5.1f} %  {name}")
+          row.update(efm_kernel_gpu_ms_per_step=efm_gpu, efm_by_kernel=dict(sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: 4 * args.top]))
         print(f"  block_dim sets, graph of {args.steps} steps, median of {args.repeats} in rotated orders:")
         for name, ms in step_ms.items():
           print(f"  {ms:8.2f} ms per step  {step_ms['defaults'] / ms:5.2f} x the defaults'  {name}"

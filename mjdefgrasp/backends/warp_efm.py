@@ -329,17 +329,13 @@ def eff_solve_where_used(m, d, qacc, qfrc=None, *, original=None):
     if _pcg_tally is not None:
       _pcg_tally(efm_done)
 
-  device = wp.get_device()
-  if m.opt.graph_conditional and device.is_cuda:
+  if wp.get_device().is_cuda and not m.opt.graph_conditional:
+    for _ in range(max_it):
+      iteration()
+  else:
+    # on the CPU device too (MuJoCo Warp runs a fixed loop there): eager, the loop reads its count
+    # at no cost, and a recording keeps the loop as a loop; a world in contact then costs nothing
     wp.capture_while(efm_nsolving, while_body=iteration)
-  elif device.is_cuda or device.is_capturing:  # a recording replays a fixed loop, as MuJoCo Warp's
-    for _ in range(max_it):
-      iteration()
-  else:  # eager on the CPU, where reading the count costs no sync: stop as a CUDA graph's loop does
-    for _ in range(max_it):
-      if efm_nsolving.numpy()[0] <= 0:
-        break
-      iteration()
 
 
 _pcg_tally = None  # a diagnostic hook for tools: called with efm_done after each PCG iteration

@@ -47,14 +47,18 @@
 #   bash tools/gpu_session.sh copiesmoduli   # the same with three copies at 2e4, 2e5 and 2e6 Pa
 #   bash tools/gpu_session.sh profile        # a step's GPU time by kernel at 50 and 336 worlds (2 ms, cap 50),
 #                                            # and the step with MuJoCo Warp's block_dim sets $PROFILE_SETS against its
-#                                            # defaults (tools/profile_step.py; PROFILE_ARGS adds its options)
+#                                            # defaults (tools/profile_step.py; PROFILE_ARGS adds its options, e.g.
+#                                            # "--efm": also each of backends.warp_efm's forms against MuJoCo Warp's own)
+#   bash tools/gpu_session.sh efm            # warp_efm's K product against MuJoCo Warp's at 150 and 1,040 worlds: time per
+#                                            # product of each tile layout, largest difference (tools/bench_efm.py)
 #   bash tools/gpu_session.sh capture        # a 50-grasp pickup batch (0.5 s hold, 2 ms, cap 50) with every step uncaptured
 #                                            # against the backend's graphs (tools/bench_capture.py; CAPTURE_ARGS adds options)
 #   bash tools/gpu_session.sh shared         # the 2e5 Pa battery alone, then 2e4, 2e5 and 2e6 Pa as $SHARED_CONCURRENT (3;
 #                                            # empty: none) batteries side by side, then as one battery whose batches hold all three
 #                                            # moduli's grasps (backends.warp_moduli); step $BATTERY_TIMESTEPS (0.002), tolerance
 #                                            # 1e-4, cap $BATTERY_ITERATIONS (50); SHARED_ARGS adds options (e.g.
-#                                            # --no-single-battery, or "--shared-objects 1 2": also two such batteries at once)
+#                                            # --no-single-battery, or "--shared-objects 1 2": also two such batteries at once,
+#                                            # or --mujoco-warp-solve: without backends.warp_efm, the baseline)
 #   bash tools/gpu_session.sh cmoduli        # MuJoCo C's pickup table of the prism's 50 grasps at 2e4, 2e5 and 2e6 Pa on
 #                                            # $C_JOBS (12) CPU cores, into .parity/prism50_soft (resumes; run it in the
 #                                            # background beside a GPU stage: `bash tools/gpu_session.sh cmoduli &`)
@@ -80,7 +84,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-session}
 mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|shared|cmoduli|paritymoduli|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|shared|efm|cmoduli|paritymoduli|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
 
 # Warp prints one line per module load; they go to a side file and are summed up per stage.
 run() {
@@ -154,6 +158,7 @@ for stage in "$@"; do
                ${PROFILE_ARGS:-} --json "$OUT/profile.json" ;;
     capture) run capture 300 tools/bench_capture.py --device cuda --grasps 50 --hold-time 0.5 ${CAPTURE_ARGS:-} --json "$OUT/capture.json" ;;
     checks) run checks 300 tools/bench_direction_checks.py --json "$OUT/checks.json" ;;
+    efm) run efm "${EFM_LIMIT:-150}" tools/bench_efm.py ${EFM_ARGS:-} --json "$OUT/efm.json" ;;
     # the single battery (the baseline, same run), then $CONCURRENT batteries at once on their own streams
     concurrent) run concurrent "${CONCURRENT_LIMIT:-570}" tools/bench_warp.py --objects box300 --nworld 64 --steps 10 --warmup 10 \
                   --grasps "${BATTERY_GRASPS:-50}" --tolerance 1e-4 --iterations ${BATTERY_ITERATIONS:-100} --concurrent ${CONCURRENT:-4} \

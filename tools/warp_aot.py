@@ -38,6 +38,7 @@ import mujoco_warp as mjw  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
+from mjdefgrasp.backends import warp_efm  # noqa: E402
 from mjdefgrasp.elasticity import warp_passive  # noqa: E402
 from mjdefgrasp.material import Material  # noqa: E402
 from mjdefgrasp.mesh.source import load_object  # noqa: E402
@@ -125,12 +126,17 @@ def main() -> None:
   staging = pathlib.Path(tempfile.mkdtemp())
   target = staging / cache.name  # Warp's version folder, as in the kernel cache
   target.mkdir(parents=True)
+  for check_skip in (False, True):  # warp_efm's CUDA layout, which a CPU run never creates
+    kernel = warp_efm.csr_kernel(check_skip, warp_efm.LANES, warp_efm.ROWS)
+    kernel.module.options["block_dim"] = warp_efm.LANES * warp_efm.ROWS
   modules = [m for m in wp._src.context.user_modules.values() if m.kernels]
   compiled = 0
   for i, module in enumerate(modules, 1):
     try:
       paths = wp.compile_aot_module(module, arch=args.arch, use_ptx=False)
-    except RuntimeError as error:  # a generic kernel without overloads and the like: compiled there
+    # a generic kernel without overloads and the like, or a CPU-only tile layout (warp_efm's row
+    # to a one-thread block): compiled there if CUDA needs it
+    except (RuntimeError, ValueError) as error:
       print(f"  skipped {module.name}: {str(error).splitlines()[0]}")
       continue
     for path in paths:

@@ -529,6 +529,10 @@ def evaluate(
     "units": {unit: {"object": obj.name, "young": mat.young, "backend": "warp" if unit in warp_units else "mujoco"}
               for unit, mat in by_unit.items()},
   }
+  if warp_units:  # provenance only: the forms change float32 summation order, not what a run hashes as
+    from mjdefgrasp.backends import warp_efm
+
+    run_info["warp_efm"] = warp_efm.installed()
   return store.finalize(units, run_info=run_info, array_shapes=schema.ARRAY_SHAPES)
 
 

@@ -154,8 +154,9 @@ def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
     assert shared[column].isna().all(), column
   ok = shared.status == "ok"
   np.testing.assert_allclose(shared.stress_max[ok], apart.stress_max[ok], rtol=0.2)
-  config = json.loads((tmp_path / "shared" / "run.json").read_text())["config"]
-  assert config["warp_shared_moduli"] == [2]
+  run = json.loads((tmp_path / "shared" / "run.json").read_text())
+  assert run["config"]["warp_shared_moduli"] == [2]
+  assert run["warp_efm"] == {"k_product": True, "solve_where_used": True}  # the backend's default forms ran
   assert "warp_shared_moduli" not in json.loads((tmp_path / "apart" / "run.json").read_text())["config"]
 
 

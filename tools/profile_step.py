@@ -15,9 +15,11 @@ full. tools/count_launches.py counts the kernels a step launches; this tool time
     set's step time against the defaults'.
 
 A --block-dim set is NAME=VALUE[,NAME=VALUE...] over `mujoco_warp.BlockDim`'s fields, e.g.
-`eff_pcg=256` or `eff_pcg=256,solve_LD_sparse_fused=256`.
+`eff_pcg=256` or `eff_pcg=256,solve_LD_sparse_fused=256`. "defaults" runs MuJoCo Warp's own
+effective-metric routines; with --efm each of backends.warp_efm's forms is timed as a set of its
+own (block_dim defaults), and the kernel profile is repeated with both installed.
 
-  python tools/profile_step.py [--nworld 50 336] [--timestep 0.002] [--iterations 50] [--block-dim eff_pcg=256 ...] [--json PATH]
+  python tools/profile_step.py [--nworld 50 336] [--timestep 0.002] [--iterations 50] [--block-dim eff_pcg=256 ...] [--efm] [--json PATH]
   python tools/profile_step.py --device cpu --nworld 2 --steps 2 --repeats 1 --block-dim eff_pcg=64   # a smoke run
 """
 

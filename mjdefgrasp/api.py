@@ -605,8 +605,8 @@ def _evaluate_on_warp(
       warp_moduli.Members.stacked([prepared[u] for u in group], [len(ids[u]) for u in group]) if len(group) > 1
       else prepared[group[0]],
       grasp_set.poses[grasp_ids[k]], protocol, tests=frozenset(t.value for t in tests), dynamic=dynamic,
-      device=device, tolerance=solves[group[0]].tolerance, iterations=solves[group[0]].iterations,
-      solver=solves[group[0]].solver, progress=progress and len(groups) == 1,  # the batches' bars of concurrent groups would interleave
+      device=device, **dataclasses.asdict(solves[group[0]]),
+      progress=progress and len(groups) == 1,  # the batches' bars of concurrent groups would interleave
     )
     for k, group in enumerate(groups)
   ]

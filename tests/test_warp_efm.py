@@ -145,10 +145,8 @@ def test_free_cube_matches_mujoco_warp_in_fewer_pcg_iterations(monkeypatch):
 def test_install_restore_and_the_backends_default():
   original = {name: getattr(derivative, name) for name in ("eff_mul_m", "eff_solve", "_eff_mul_diag_and_csr")}
   warp_efm.install()
-  swapped = derivative.eff_mul_m
   warp_efm.install()
   assert warp_efm.installed() == dict(k_product=True, solve_where_used=True)
-  assert derivative.eff_mul_m is not swapped or derivative.eff_mul_m.__wrapped__ is original["eff_mul_m"]
   assert derivative.eff_mul_m.__wrapped__ is original["eff_mul_m"]  # never wrapped twice
   warp_efm.install(k_product=False, solve_where_used=True)
   assert warp_efm.installed() == dict(k_product=False, solve_where_used=True)

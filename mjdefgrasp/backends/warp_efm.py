@@ -212,17 +212,15 @@ def _start_tiled(
   for dofid in range(tid, nv, block):
     b = rhs_in[worldid, dofid]
     r = b - ax0_in[worldid, dofid]
+    efm_r_out[worldid, dofid] = r
     bb += b * b
     rr += r * r
   bn = wp.tile_reduce(wp.add, wp.tile(bb, preserve_type=True))[0]
   rn = wp.tile_reduce(wp.add, wp.tile(rr, preserve_type=True))[0]
   warm = rn < bn  # False for NaN
-  for dofid in range(tid, nv, block):
-    b = rhs_in[worldid, dofid]
-    if warm:
-      efm_r_out[worldid, dofid] = b - ax0_in[worldid, dofid]
-    else:
-      efm_r_out[worldid, dofid] = b
+  if not warm:  # the same for the whole block
+    for dofid in range(tid, nv, block):
+      efm_r_out[worldid, dofid] = rhs_in[worldid, dofid]
       qacc_out[worldid, dofid] = 0.0
   if tid == 0:
     efm_bn_out[worldid] = bn

@@ -27,6 +27,7 @@ from mjdefgrasp.api import evaluate, warp_unit_groups  # noqa: E402
 from mjdefgrasp.backends import mujoco_c  # noqa: E402
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_dynamic  # noqa: E402
+from mjdefgrasp.backends import warp_efm  # noqa: E402
 from mjdefgrasp.backends import warp_moduli  # noqa: E402
 from mjdefgrasp.protocol.config import PickupConfig, ProtocolConfig  # noqa: E402
 from test_backend_warp import CPU_ITERATIONS, CONTINUOUS, POSES, PROTOCOL, box_object  # noqa: E402
@@ -156,7 +157,7 @@ def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
   np.testing.assert_allclose(shared.stress_max[ok], apart.stress_max[ok], rtol=0.2)
   run = json.loads((tmp_path / "shared" / "run.json").read_text())
   assert run["config"]["warp_shared_moduli"] == [2]
-  assert run["warp_efm"] == {"k_product": True, "solve_where_used": True}  # the backend's default forms ran
+  assert run["warp_efm"] == dict.fromkeys(warp_efm.FORMS, True)  # the backend's default forms ran
   assert "warp_shared_moduli" not in json.loads((tmp_path / "apart" / "run.json").read_text())["config"]
 
 

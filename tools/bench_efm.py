@@ -1,11 +1,15 @@
-"""The flex-stiffness product of the effective metric: MuJoCo Warp's kernel against backends.warp_efm.
+"""The flex-stiffness product of the effective metric: MuJoCo Warp's kernels against backends.warp_efm.
 
 For the 312-node box of tools/bench_warp.py with the hand, fingers pressed on it, at each --nworld:
-times `--launches` products K · v in one CUDA graph for MuJoCo Warp's `_eff_mul_diag_and_csr`
-(one thread a row) and for warp_efm's tiled kernel at each --layout LANESxROWS (threads a row ×
-rows a block; its diagonal term in a launch of its own, as warp_efm.install runs it), in rotated
-orders (medians kept), and prints each one's time per product, the bytes of K it reads per second,
-and its largest difference from MuJoCo Warp's result.
+times `--launches` products in one CUDA graph, in rotated orders (medians kept), and prints each
+one's time per product, the bytes of K it reads per second, and its largest difference from
+MuJoCo Warp's result. Two products:
+
+* (diagonal + K) · v: MuJoCo Warp's `_eff_mul_diag_and_csr` (one thread a row) against warp_efm's
+  tiled K kernel at each --layout LANESxROWS (threads a row × rows a block; its diagonal term in a
+  launch of its own, as the k_product form runs it);
+* (M + diagonal + K) · v: MuJoCo Warp's `mul_m_kernel` and `_eff_mul_diag_and_csr`, two launches,
+  against warp_efm's one-launch `fused_kernel` at each layout (the fused_product form).
 
   python tools/bench_efm.py [--nworld 150 1040] [--layout 8x16 32x8 4x32] [--json PATH]
   python tools/bench_efm.py --device cpu --nworld 2 --launches 2 --repeats 1   # a smoke run
@@ -28,7 +32,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tools")]
 
 import bench_warp as bench  # noqa: E402
 import warp as wp  # noqa: E402
-from mujoco_warp._src import derivative  # noqa: E402
+from mujoco_warp._src import support  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
 from mjdefgrasp.backends import warp_efm  # noqa: E402
@@ -70,7 +74,9 @@ def main() -> None:
       out = {}
 
       def original(res):
-        wp.launch(derivative._eff_mul_diag_and_csr(True), dim=(nworld, m.nv),
+        # MuJoCo Warp's own kernel: warp_efm.install (which put_warp_model ran) has put its
+        # diagonal-only kernel under the module's name
+        wp.launch(warp_efm.MUJOCO_WARP["_eff_mul_diag_and_csr"](True), dim=(nworld, m.nv),
                   inputs=[m.efm_K_rownnz, m.efm_K_rowadr, m.efm_K_colind, d.efm_diag, d.efm_K_val, vec, skip], outputs=[res])
 
       def tiled(lanes, rows_):
@@ -81,7 +87,23 @@ def main() -> None:
                               check_skip=True, lanes=lanes, rows=rows_)
         return run
 
-      forms = {"mujoco_warp": original} | {f"tiled {a}x{b}": tiled(a, b) for a, b in args.layout}
+      def original_full(res):
+        wp.launch(support.mul_m_kernel(True), dim=(nworld, m.nv),
+                  inputs=[m.M_mulm_rowadr, m.M_mulm_col, m.M_mulm_madr, d.M, vec, skip], outputs=[res])
+        original(res)
+
+      def fused(lanes, rows_):
+        def run(res):
+          wp.launch_tiled(warp_efm.fused_kernel(True, lanes, rows_), dim=(nworld, (m.nv + rows_ - 1) // rows_),
+                          inputs=[m.nv, m.M_mulm_rowadr, m.M_mulm_col, m.M_mulm_madr, m.efm_K_rownnz, m.efm_K_rowadr,
+                                  m.efm_K_colind, d.M, d.efm_diag, d.efm_K_val, vec, skip],
+                          outputs=[res], block_dim=lanes * rows_)
+        return run
+
+      cpu = args.device == "cpu"  # a CPU tile block is one thread wide
+      layouts = [(1, 1)] if cpu else args.layout
+      forms = ({"mujoco_warp": original} | {f"tiled {a}x{b}": tiled(a, b) for a, b in args.layout}
+               | {"mujoco_warp M+K": original_full} | {f"fused {a}x{b}": fused(a, b) for a, b in layouts})
       graphs = {}
       for name, form in forms.items():
         res = wp.zeros((nworld, m.nv), dtype=float)
@@ -94,8 +116,8 @@ def main() -> None:
             for _ in range(args.launches):
               form(scratch)
           graphs[name] = capture.graph
-      reference = out["mujoco_warp"]
-      scale = np.abs(reference).max()
+      def reference_of(name):
+        return "mujoco_warp M+K" if name.startswith(("fused", "mujoco_warp M+K")) else "mujoco_warp"
       samples = {name: [] for name in forms}
       names = list(forms)
       if args.device == "cuda":
@@ -110,12 +132,13 @@ def main() -> None:
       k_bytes = nworld * m.nefmK * 4
       print(f"box300, {nworld} worlds on {args.device} (CPU: one thread a row): nv {m.nv}, K entries {m.nefmK} a world ({m.nefmK / m.nv:.1f} a row)")
       for name in names:
-        diff = float(np.abs(out[name] - reference).max() / scale)
+        reference = out[reference_of(name)]
+        diff = float(np.abs(out[name] - reference).max() / np.abs(reference).max())
         if samples[name]:
           us = statistics.median(samples[name])
+          base = statistics.median(samples[reference_of(name)])
           print(f"  {name:16s} {us:9.1f} us a product ({k_bytes / us / 1e3:7.1f} GB/s of K values),"
-                f" {samples['mujoco_warp'] and statistics.median(samples['mujoco_warp']) / us:5.2f} x MuJoCo Warp's;"
-                f" largest difference {diff:.1e} of the largest entry")
+                f" {base / us:5.2f} x {reference_of(name)}'s; largest difference {diff:.1e} of the largest entry")
         else:
           print(f"  {name:16s} largest difference {diff:.1e} of the largest entry")
         rows.append(dict(nworld=nworld, form=name, us_per_product=statistics.median(samples[name]) if samples[name] else None,

@@ -342,7 +342,7 @@ def main() -> None:
   parser.add_argument("--no-single-battery", action="store_true",
                       help="with --concurrent, skip the single battery (its baseline measured by an earlier run on the same machine)")
   parser.add_argument("--mujoco-warp-solve", action="store_true",
-                      help="MuJoCo Warp's own effective-metric product and M+K solve instead of backends.warp_efm's"
+                      help="MuJoCo Warp's own effective-metric product, M+K solve and CG preconditioner instead of backends.warp_efm's"
                            " (the backend's default): the baseline of what warp_efm saves")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()

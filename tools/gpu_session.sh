@@ -64,7 +64,8 @@
 #                                            # background beside a GPU stage: `bash tools/gpu_session.sh cmoduli &`)
 #   bash tools/gpu_session.sh paritymoduli   # the prism's pickup parity at those moduli against that table: Warp with the
 #                                            # three moduli in one shared batch, then one battery each (step $PARITY_TIMESTEPS,
-#                                            # 0.002; 1e-4; cap $PARITY_CAPS, 50; the soft moduli's default is 0.001 and 50)
+#                                            # 0.002; 1e-4; cap $PARITY_CAPS, 50; the soft moduli's default is 0.001 and 50;
+#                                            # PARITYMODULI_FORMS=shared: the shared batch only)
 #   bash tools/gpu_session.sh aot            # unpack .warpaot/kernels-sm90.tar.xz into Warp's kernel cache
 #   bash tools/gpu_session.sh warm           # compile every kernel there instead (no .warpaot)
 #
@@ -173,7 +174,9 @@ for stage in "$@"; do
         --c-only --jobs "${C_JOBS:-12}"
       [ -f .parity/prism50_soft/c/results.parquet ] && cp .parity/prism50_soft/c/results.parquet "$OUT/cmoduli.parquet" ;;
     paritymoduli)
-      for form in "" --warp-separate-moduli; do
+      # PARITYMODULI_FORMS=shared runs only the shared batch (the backend's form for a study)
+      forms=("" --warp-separate-moduli); [ "${PARITYMODULI_FORMS:-both}" = shared ] && forms=("")
+      for form in "${forms[@]}"; do
         run "paritymoduli${form:+_separate}" "${PARITY_LIMIT:-280}" tools/parity_warp.py --young 2e4 2e5 2e6 --grasps 50 --tests pickup \
           --c-dir .parity/prism50_soft --c-table --warp-tolerance 1e-4 --warp-iterations ${PARITY_CAPS:-50} \
           --warp-timestep ${PARITY_TIMESTEPS:-0.002} $form --json "$OUT/paritymoduli${form:+_separate}.json"

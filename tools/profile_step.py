@@ -16,8 +16,9 @@ full. tools/count_launches.py counts the kernels a step launches; this tool time
 
 A --block-dim set is NAME=VALUE[,NAME=VALUE...] over `mujoco_warp.BlockDim`'s fields, e.g.
 `eff_pcg=256` or `eff_pcg=256,solve_LD_sparse_fused=256`. "defaults" runs MuJoCo Warp's own
-effective-metric routines; with --efm each of backends.warp_efm's forms is timed as a set of its
-own (block_dim defaults), and the kernel profile is repeated with both installed.
+effective-metric routines; with --efm backends.warp_efm's forms are timed as sets of their own
+(block_dim defaults), added one at a time up to all of them (the backend's default), and the
+kernel profile is repeated with all installed.
 
   python tools/profile_step.py [--nworld 50 336] [--timestep 0.002] [--iterations 50] [--block-dim eff_pcg=256 ...] [--efm] [--json PATH]
   python tools/profile_step.py --device cpu --nworld 2 --steps 2 --repeats 1 --block-dim eff_pcg=64   # a smoke run
@@ -75,12 +76,15 @@ def block_dim_set(text: str) -> dict[str, int]:
   return overrides
 
 
-# pseudo-sets: MuJoCo Warp's block_dim defaults with backends.warp_efm's forms installed
+# pseudo-sets: MuJoCo Warp's block_dim defaults with backends.warp_efm's forms installed; each
+# adds one form to the one before it, ending at the backend's default (every form)
 EFM_FORMS = {
-    "warp_efm k_product": dict(k_product=True, solve_where_used=False),
-    "warp_efm solve_where_used": dict(k_product=False, solve_where_used=True),
-    "warp_efm both": dict(k_product=True, solve_where_used=True),
+    "warp_efm k_product": dict(k_product=True, solve_where_used=False, fused_product=False, fused_prec=False),
+    "warp_efm k_product+solve_where_used": dict(fused_product=False, fused_prec=False),
+    "warp_efm +fused_product": dict(fused_prec=False),
+    "warp_efm all": {},
 }
+EFM_DEFAULT = "warp_efm all"
 
 
 def label(overrides: dict[str, int] | str) -> str:
@@ -140,7 +144,7 @@ def main() -> None:
   parser.add_argument("--block-dim", type=block_dim_set, nargs="*", default=[], metavar="NAME=VALUE[,...]",
                       help="block_dim sets timed against MuJoCo Warp's defaults")
   parser.add_argument("--efm", action="store_true",
-                      help="also time the step with each of backends.warp_efm's forms, and profile it with both")
+                      help="also time the step with backends.warp_efm's forms added one at a time, and profile it with all")
   parser.add_argument("--json", type=pathlib.Path, help="write the figures here")
   args = parser.parse_args()
   if min(min(args.nworld), args.steps, args.repeats, args.iterations, args.top) < 1 or args.warmup < 0 or not args.tolerance > 0:
@@ -211,11 +215,11 @@ def main() -> None:
         for name, ms in sorted(by_kernel.items(), key=lambda kv: -kv[1])[: args.top]:
           print(f"  {ms:8.3f} ms  {100 * ms / gpu:5.1f} %  {name}")
         if args.efm:
-          install("warp_efm both")
+          install(EFM_DEFAULT)
           efm_kernels, efm_launches = kernel_profile(batch, args.steps)
           warp_efm.restore()
           efm_gpu = sum(efm_kernels.values())
-          print(f"  with warp_efm both: {efm_launches:,.0f} launches per step, kernels' GPU time {efm_gpu:.2f} ms per step; the most:")
+          print(f"  with every warp_efm form: {efm_launches:,.0f} launches per step, kernels' GPU time {efm_gpu:.2f} ms per step; the most:")
           for name, ms in sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: args.top]:
             print(f"  {ms:8.3f} ms  {100 * ms / efm_gpu:5.1f} %  {name}")
           row.update(efm_kernel_gpu_ms_per_step=efm_gpu, efm_by_kernel=dict(sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: 4 * args.top]))

@@ -127,8 +127,10 @@ def main() -> None:
   target = staging / cache.name  # Warp's version folder, as in the kernel cache
   target.mkdir(parents=True)
   for check_skip in (False, True):  # warp_efm's CUDA layout, which a CPU run never creates
-    kernel = warp_efm.csr_kernel(check_skip, warp_efm.LANES, warp_efm.ROWS)
-    kernel.module.options["block_dim"] = warp_efm.LANES * warp_efm.ROWS
+    for tiled in (warp_efm.csr_kernel, warp_efm.fused_kernel):
+      kernel = tiled(check_skip, warp_efm.LANES, warp_efm.ROWS)
+      kernel.module.options["block_dim"] = warp_efm.LANES * warp_efm.ROWS
+    warp_efm.diagonal_kernel(check_skip)  # the k_product form without fused_product (a benchmark's)
   modules = [m for m in wp._src.context.user_modules.values() if m.kernels]
   compiled = 0
   for i, module in enumerate(modules, 1):

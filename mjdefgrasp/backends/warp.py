@@ -152,10 +152,11 @@ def put_warp_model(model: mujoco.MjModel):
   """MuJoCo Warp's Model of `model` with the backend's float32 settings: overflows are read from
   d.overflow and handled, not printed, and the convex collider's tolerance is at least
   WARP_CCD_TOLERANCE (as put_model itself floors the constraint solver's tolerance). MuJoCo Warp's
-  effective-metric product and M+K solve are warp_efm's (MuJoCo Warp's results up to float32
-  summation order, from fewer and cheaper kernels; warp_efm.install_default)."""
+  effective-metric product, M+K solve and CG preconditioner are warp_efm's (MuJoCo Warp's results
+  up to float32 summation order, from fewer and cheaper kernels; warp_efm.install_default)."""
   warp_efm.install_default()
   m = mjw.put_model(model)
+  warp_efm.prepare_model(m)
   m.opt.warn_overflow = 0
   m.opt.ccd_tolerance.fill_(max(float(model.opt.ccd_tolerance), WARP_CCD_TOLERANCE))
   return m

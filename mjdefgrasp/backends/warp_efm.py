@@ -20,23 +20,41 @@ the constraint solve, and each iteration of either multiplies a vector by M̂
   for bit MuJoCo Warp's, and starts the others from their previous solution where that is closer
   than MuJoCo Warp's 0, to MuJoCo Warp's stopping rule and cap.
 
-`install()` puts both into MuJoCo Warp for the process (module attributes that MuJoCo Warp looks
+* The product in one launch (`fused_product`). MuJoCo Warp's M̂ product is a chain of launches
+  each reading and writing the whole (nworld, nv) result: M's gather (`support.mul_m`), the
+  diagonal and K term, then the tendon and actuator terms. Here M's row, the diagonal and K's row
+  go into one coalesced launch (`fused_kernel`), then MuJoCo Warp's tendon and actuator terms:
+  two launches fewer a product, which the constraint solve runs once an iteration. Float32
+  summation order changes, nothing else.
+* The preconditioner in one launch (`fused_prec`). MuJoCo Warp's CG preconditioner for a model
+  with flex vertices beside other trees copies the residual, zeroes the vertex dofs, runs an LD
+  solve over every block of the mass matrix (the vertex blocks with their zeroed right-hand
+  sides included: three launches for the box's block sizes 1, 3 and 8) and then writes the
+  vertex dofs' folded-diagonal (Jacobi) values. Here one thread per block does its own part
+  (`_prec_blocks_kernel`): a vertex block its Jacobi values, a compact block its reciprocal
+  diagonal, a dense block its Cholesky solve, in MuJoCo Warp's arithmetic. Six operations become
+  one, once an iteration.
+
+`install()` puts them into MuJoCo Warp for the process (module attributes that MuJoCo Warp looks
 up at call time; pyproject keeps mujoco-warp on the 4.0 line these were read from), and
 `backends.warp.put_warp_model` does so by default; `restore()` gives MuJoCo Warp's own back, for a
-benchmark's baseline. tests/test_warp_efm.py checks both against MuJoCo Warp's forms.
+benchmark's baseline. tests/test_warp_efm.py checks each against MuJoCo Warp's forms.
 """
 
 from __future__ import annotations
 
 import functools
 
+import numpy as np
 import warp as wp
 from mujoco_warp._src import derivative
-from mujoco_warp._src.types import MJ_MINVAL, DeterminismType, DisableBit, EnableBit, IntegratorType, SolverType
+from mujoco_warp._src.types import (MJ_MINVAL, Q_LD_BLOCK_COMPACT, Q_LD_BLOCK_SPARSE, DeterminismType, DisableBit,
+                                    EnableBit, IntegratorType, SolverType)
 
 # what install() replaces, as MuJoCo Warp defines them
-_MUJOCO_WARP = dict(_eff_mul_diag_and_csr=derivative._eff_mul_diag_and_csr, eff_mul_m=derivative.eff_mul_m,
-                    eff_solve=derivative.eff_solve)
+MUJOCO_WARP = dict(_eff_mul_diag_and_csr=derivative._eff_mul_diag_and_csr, eff_mul_m=derivative.eff_mul_m,
+                    eff_solve=derivative.eff_solve, eff_prec=derivative.eff_prec)
+FORMS = ("k_product", "solve_where_used", "fused_product", "fused_prec")
 
 LANES = 8  # threads reading one CSR row side by side: rows average ~34 entries for 3D flex stiffness
 ROWS = 16  # rows per thread block (block of LANES * ROWS threads)
@@ -105,7 +123,7 @@ def csr_launch(nv: int, rownnz, rowadr, colind, val, vec, skip, res, *, check_sk
                lanes: int = LANES, rows: int = ROWS) -> None:
   """Adds K · vec to res, shapes (nworld, nv) [K's units × vec's]."""
   if not wp.get_device(vec.device).is_cuda:
-    lanes = rows = 1  # a CPU block is one thread wide (Warp's CPU tile semantics): a row to a block
+    lanes, rows = _tile_layout(vec.device)
   wp.launch_tiled(
       csr_kernel(check_skip, lanes, rows),
       dim=(vec.shape[0], (nv + rows - 1) // rows),
@@ -113,6 +131,194 @@ def csr_launch(nv: int, rownnz, rowadr, colind, val, vec, skip, res, *, check_sk
       outputs=[res],
       block_dim=lanes * rows,
   )
+
+
+@functools.cache
+def fused_kernel(check_skip: bool, lanes: int, rows: int):
+  """res[w, r] = Σ_k M[w, madr[k]] · vec[w, col[k]] + diag[w, r] · vec[w, r] + (K · vec)[w, r]: MuJoCo
+  Warp's `mul_m_kernel` and `_eff_mul_diag_and_csr` in one launch, `lanes` threads a row (M's
+  row entries and K's shared among them), `rows` rows a block."""
+
+  @wp.kernel(module="unique", enable_backward=False)
+  def kernel(
+      nv: int,
+      M_mulm_rowadr: wp.array(dtype=int),
+      M_mulm_col: wp.array(dtype=int),
+      M_mulm_madr: wp.array(dtype=int),
+      efm_K_rownnz: wp.array(dtype=int),
+      efm_K_rowadr: wp.array(dtype=int),
+      efm_K_colind: wp.array(dtype=int),
+      M_in: wp.array2d(dtype=float),
+      efm_diag_in: wp.array2d(dtype=float),
+      efm_K_val_in: wp.array2d(dtype=float),
+      vec_in: wp.array2d(dtype=float),
+      skip_in: wp.array(dtype=bool),
+      res_out: wp.array2d(dtype=float),
+  ):
+    worldid, blockid, thread = wp.tid()
+    if wp.static(check_skip):
+      if skip_in[worldid]:  # the same for the whole block: the reduction below sees every thread or none
+        return
+    row = blockid * rows + thread // lanes
+    lane = thread % lanes
+    partial = float(0.0)
+    if row < nv:
+      for k in range(M_mulm_rowadr[row] + lane, M_mulm_rowadr[row + 1], lanes):
+        partial += M_in[worldid, M_mulm_madr[k]] * vec_in[worldid, M_mulm_col[k]]
+      if lane == 0:
+        partial += efm_diag_in[worldid, row] * vec_in[worldid, row]
+      n = efm_K_rownnz[row]
+      adr = efm_K_rowadr[row]
+      for j in range(lane, n, lanes):
+        partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
+    sums = wp.tile_sum(wp.tile_reshape(wp.tile(partial), shape=(rows, lanes)), axis=1)
+    if lane == 0 and row < nv:
+      res_out[worldid, row] = sums[thread // lanes]
+
+  return kernel
+
+
+def _tile_layout(device) -> tuple[int, int]:
+  # a CPU block is one thread wide (Warp's CPU tile semantics): there a row is a block's
+  return (LANES, ROWS) if wp.get_device(device).is_cuda else (1, 1)
+
+
+def fused_product_applies(m, d) -> bool:
+  """Whether MuJoCo Warp's M̂ product for `m` is M's gather, the diagonal and K term, then the tendon
+  and actuator terms and nothing else (derivative.eff_mul_m's other terms all absent), so that
+  `fused_eff_mul_m` computes the same product."""
+  return (m.opt.integrator == IntegratorType.DISCRETE and m.nefmK > 0 and d.M.ndim == 2 and m.nflexrodedge == 0
+          and not m.has_flex_passive and not m.has_fluid and not m.has_non_simple_flex and m.flex_interp_assemblable
+          and not (m.opt.enableflags & EnableBit.SLEEP))
+
+
+def _fused_eff_mul_m(fallback):
+  @functools.wraps(MUJOCO_WARP["eff_mul_m"])
+  def eff_mul_m(m, d, res, vec, skip=None, efm_con=None, flex_scratch=None):
+    if not fused_product_applies(m, d):
+      return fallback(m, d, res, vec, skip=skip, efm_con=efm_con, flex_scratch=flex_scratch)
+    check_skip = skip is not None
+    skip_arr = skip if check_skip else m.body_is_free  # unread without check_skip, as in MuJoCo Warp
+    lanes, rows = _tile_layout(vec.device)
+    wp.launch_tiled(
+        fused_kernel(check_skip, lanes, rows),
+        dim=(d.nworld, (m.nv + rows - 1) // rows),
+        inputs=[m.nv, m.M_mulm_rowadr, m.M_mulm_col, m.M_mulm_madr, m.efm_K_rownnz, m.efm_K_rowadr, m.efm_K_colind,
+                d.M, d.efm_diag, d.efm_K_val, vec, skip_arr],
+        outputs=[res],
+        block_dim=lanes * rows,
+    )
+    # MuJoCo Warp's remaining terms, as derivative.eff_mul_m launches them
+    det_atomics = bool(m.opt.deterministic & DeterminismType.ATOMICS)
+    if m.ntendon:
+      wp.launch(derivative._eff_mul_add_tendon(check_skip, m.max_ten_J_rownnz if det_atomics else 0, det_atomics),
+                dim=(d.nworld, m.ntendon),
+                inputs=[m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind, d.ten_J, d.efm_ts, vec, skip_arr], outputs=[res])
+    if m.nactuator:
+      wp.launch(derivative._eff_mul_add_actuator(check_skip, m.nv if det_atomics else 0, det_atomics),
+                dim=(d.nworld, m.nactuator),
+                inputs=[d.moment_rownnz, d.moment_rowadr, d.moment_colind, d.actuator_moment, d.efm_as, vec, skip_arr],
+                outputs=[res])
+
+  return eff_mul_m
+
+
+# --- the preconditioner in one launch ------------------------------------------------------------
+
+@wp.kernel(module="unique", enable_backward=False)
+def _prec_blocks_kernel(
+    block_start: wp.array(dtype=int),
+    block_size: wp.array(dtype=int),
+    block_covered: wp.array(dtype=bool),
+    qLD_block_adr: wp.array(dtype=int),
+    L_in: wp.array2d(dtype=float),
+    D_in: wp.array2d(dtype=float),
+    tw_diag_in: wp.array2d(dtype=float),
+    vec_in: wp.array2d(dtype=float),
+    res_out: wp.array2d(dtype=float),
+):
+  """One block of the mass matrix's block-diagonal factor per thread: a flex vertex block (covered)
+  gets vec · tw_diag (derivative._eff_apply_covered_fold_diag), a compact block D · vec, a dense one
+  the solve of its upper Cholesky factor Uᵀ U x = vec (smooth._small_cholesky_solve's order). A
+  block reads its own entries of vec before it writes them, so res may be vec."""
+  worldid, blk = wp.tid()
+  start = block_start[blk]
+  size = block_size[blk]
+  if block_covered[blk]:
+    for i in range(size):
+      res_out[worldid, start + i] = vec_in[worldid, start + i] * tw_diag_in[worldid, start + i]
+    return
+  adr = qLD_block_adr[start]
+  if adr == Q_LD_BLOCK_COMPACT:
+    for i in range(size):
+      res_out[worldid, start + i] = D_in[worldid, start + i] * vec_in[worldid, start + i]
+    return
+  for i in range(size):
+    value = vec_in[worldid, start + i]
+    for k in range(i):
+      value -= L_in[worldid, adr + k * size + i] * res_out[worldid, start + k]
+    res_out[worldid, start + i] = value / L_in[worldid, adr + i * size + i]
+  for reverse_i in range(size):
+    i = size - 1 - reverse_i
+    value = res_out[worldid, start + i]
+    for k in range(i + 1, size):
+      value -= L_in[worldid, adr + i * size + k] * res_out[worldid, start + k]
+    res_out[worldid, start + i] = value / L_in[worldid, adr + i * size + i]
+
+
+_PREC_TABLE = "_warp_efm_prec_blocks"  # the Model attribute prepare_model sets
+
+
+def prepare_model(m) -> None:
+  """Builds `m`'s block table for the one-launch preconditioner (host arrays copied to m's device;
+  none can be made inside a CUDA graph capture, so put_warp_model calls this first). A model whose
+  blocks are not all dense or compact, or where a block mixes flex vertex dofs with others, gets
+  none and MuJoCo Warp's preconditioner."""
+  if hasattr(m, _PREC_TABLE):
+    return
+  table = None
+  tiles = list(getattr(m, "M_tiles", ()) or ())
+  if tiles and m.nefmdof > 0:
+    covered = np.zeros(m.nv, bool)
+    for i in m.efm_dofid.numpy():
+      covered[i:i + 3] = True
+    block_adr = m.qLD_block_adr.numpy()
+    starts, sizes, kinds = [], [], []
+    for tile in tiles:
+      for start in tile.adr.numpy():
+        starts.append(int(start))
+        sizes.append(int(tile.size))
+        kinds.append(covered[start:start + tile.size])
+    whole = sum(sizes) == m.nv and len(set(starts)) == len(starts)
+    clean = all(k.all() or not k.any() for k in kinds)
+    dense_or_compact = all(block_adr[s] != Q_LD_BLOCK_SPARSE for s in starts)
+    if whole and clean and dense_or_compact:
+      device = m.qLD_block_adr.device
+      table = (wp.array(np.array(starts, np.int32), dtype=int, device=device),
+               wp.array(np.array(sizes, np.int32), dtype=int, device=device),
+               wp.array(np.array([bool(k.all()) for k in kinds]), dtype=bool, device=device))
+  setattr(m, _PREC_TABLE, table)
+
+
+def fused_prec_applies(m, d, tw_diag) -> bool:
+  """Whether MuJoCo Warp's eff_prec for `m` takes its covered-flex-dofs path (folded diagonal on
+  the vertex dofs, the LD solve of the mass matrix's blocks on the rest) with blocks only, no rod
+  twist and no sleeping, the path `_prec_blocks_kernel` computes in one launch."""
+  return (tw_diag is not None and not m.efm0_active and m.nefmdof > 0 and 3 * m.nefmdof != m.nv
+          and m.nflexrodedge == 0 and not (m.opt.enableflags & EnableBit.SLEEP)
+          and d.qHLD.shape[1] == m.qLD_block_total and getattr(m, _PREC_TABLE, None) is not None)
+
+
+@functools.wraps(MUJOCO_WARP["eff_prec"])
+def fused_eff_prec(m, d, res, vec, x_scratch=None, tw_diag=None):
+  if not hasattr(m, _PREC_TABLE) and not wp.get_device(vec.device).is_capturing:
+    prepare_model(m)
+  if not fused_prec_applies(m, d, tw_diag):
+    return MUJOCO_WARP["eff_prec"](m, d, res, vec, x_scratch=x_scratch, tw_diag=tw_diag)
+  block_start, block_size, block_covered = getattr(m, _PREC_TABLE)
+  wp.launch(_prec_blocks_kernel, dim=(d.nworld, block_start.shape[0]),
+            inputs=[block_start, block_size, block_covered, m.qLD_block_adr, d.qHLD, d.qHDiagInv, tw_diag, vec],
+            outputs=[res])
 
 
 def _coalesced_eff_mul_m(original):
@@ -131,39 +337,53 @@ def _coalesced_eff_mul_m(original):
 
 def installed() -> dict[str, bool]:
   """Which of warp_efm's forms MuJoCo Warp runs in this process."""
-  return dict(k_product=derivative.eff_mul_m is not _MUJOCO_WARP["eff_mul_m"],
-              solve_where_used=derivative.eff_solve is not _MUJOCO_WARP["eff_solve"])
+  product = derivative.eff_mul_m
+  return dict(k_product=product is not MUJOCO_WARP["eff_mul_m"],
+              solve_where_used=derivative.eff_solve is not MUJOCO_WARP["eff_solve"],
+              fused_product=getattr(product, "_warp_efm_fused", False),
+              fused_prec=derivative.eff_prec is not MUJOCO_WARP["eff_prec"])
 
 
 _chosen = False  # whether install() or restore() was called: install_default() then leaves the choice alone
 
 
 def install_default() -> None:
-  """Both forms, unless this process already chose (a benchmark's MuJoCo Warp baseline calls
+  """Every form, unless this process already chose (a benchmark's MuJoCo Warp baseline calls
   restore() before it builds a batch); put_warp_model calls it."""
   if not _chosen:
     install()
 
 
-def install(*, k_product: bool = True, solve_where_used: bool = True) -> None:
+def install(*, k_product: bool = True, solve_where_used: bool = True, fused_product: bool = True,
+            fused_prec: bool = True) -> None:
   """Puts warp_efm's forms into MuJoCo Warp for the process: the coalesced K product
-  (`k_product`) and the M+K solve only where the constraint solve reads it (`solve_where_used`); a form
-  left False is MuJoCo Warp's own. Launches captured in a CUDA graph keep the form they were
-  captured with."""
+  (`k_product`), the M+K solve only where the constraint solve reads it (`solve_where_used`), the
+  product's M, diagonal and K terms in one launch (`fused_product`, which reads K as k_product
+  does, so needs it) and the preconditioner in one launch (`fused_prec`); a form left False is
+  MuJoCo Warp's own. Where a model is outside a form's conditions (`*_applies`), the call runs the
+  form below it. Launches captured in a CUDA graph keep the form they were captured with."""
+  if fused_product and not k_product:
+    raise ValueError("fused_product reads K as k_product does: it needs k_product=True")
   restore()
   if k_product:
     derivative._eff_mul_diag_and_csr = diagonal_kernel
-    derivative.eff_mul_m = _coalesced_eff_mul_m(_MUJOCO_WARP["eff_mul_m"])
+    product = _coalesced_eff_mul_m(MUJOCO_WARP["eff_mul_m"])
+    if fused_product:
+      product = _fused_eff_mul_m(product)
+      product._warp_efm_fused = True
+    derivative.eff_mul_m = product
   if solve_where_used:
-    derivative.eff_solve = functools.wraps(_MUJOCO_WARP["eff_solve"])(
-        functools.partial(eff_solve_where_used, original=_MUJOCO_WARP["eff_solve"]))
+    derivative.eff_solve = functools.wraps(MUJOCO_WARP["eff_solve"])(
+        functools.partial(eff_solve_where_used, original=MUJOCO_WARP["eff_solve"]))
+  if fused_prec:
+    derivative.eff_prec = fused_eff_prec
 
 
 def restore() -> None:
   """MuJoCo Warp's own product and solve."""
   global _chosen
   _chosen = True
-  for name, value in _MUJOCO_WARP.items():
+  for name, value in MUJOCO_WARP.items():
     setattr(derivative, name, value)
 
 

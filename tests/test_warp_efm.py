@@ -145,6 +145,10 @@ def test_one_launch_product_and_preconditioner_equal_mujoco_warps():
   ours = forms(lambda: warp_efm.install(solve_where_used=False))
   for theirs, mine in zip(reference, ours):
     np.testing.assert_allclose(mine, theirs, rtol=1e-5, atol=1e-6 * np.abs(theirs).max())
+  # the one-launch product sums as the two-launch k_product form does, to the bit (a chaotic
+  # trajectory, such as a turning test's near its failure, then takes the same path under both)
+  two_launch = forms(lambda: warp_efm.install(solve_where_used=False, fused_product=False, fused_prec=False))
+  assert all(np.array_equal(mine, theirs) for mine, theirs in zip(ours[:2], two_launch[:2]))
   assert np.all(ours[1][1] == 7.0)  # the skipped world is left as it was
   # the dense block's solve couples its dofs: its answer is no Jacobi scaling
   start = next(int(t.adr.numpy()[0]) for t in m.M_tiles if t.size == 8)

@@ -24,8 +24,9 @@ the constraint solve, and each iteration of either multiplies a vector by M̂
   each reading and writing the whole (nworld, nv) result: M's gather (`support.mul_m`), the
   diagonal and K term, then the tendon and actuator terms. Here M's row, the diagonal and K's row
   go into one coalesced launch (`fused_kernel`), then MuJoCo Warp's tendon and actuator terms:
-  two launches fewer a product, which the constraint solve runs once an iteration. Float32
-  summation order changes, nothing else.
+  two launches fewer a product, which the constraint solve runs once an iteration. Its sums are
+  the k_product form's to the bit wherever a row has K entries or actuator terms but not both
+  (every row of a grasp scene: K acts on flex vertices, the actuators on the hand and platform).
 * The preconditioner in one launch (`fused_prec`). MuJoCo Warp's CG preconditioner for a model
   with flex vertices beside other trees copies the residual, zeroes the vertex dofs, runs an LD
   solve over every block of the mass matrix (the vertex blocks with their zeroed right-hand
@@ -135,9 +136,11 @@ def csr_launch(nv: int, rownnz, rowadr, colind, val, vec, skip, res, *, check_sk
 
 @functools.cache
 def fused_kernel(check_skip: bool, lanes: int, rows: int):
-  """res[w, r] = Σ_k M[w, madr[k]] · vec[w, col[k]] + diag[w, r] · vec[w, r] + (K · vec)[w, r]: MuJoCo
-  Warp's `mul_m_kernel` and `_eff_mul_diag_and_csr` in one launch, `lanes` threads a row (M's
-  row entries and K's shared among them), `rows` rows a block."""
+  """res[w, r] = (Σ_k M[w, madr[k]] · vec[w, col[k]] + diag[w, r] · vec[w, r]) + (K · vec)[w, r]: MuJoCo
+  Warp's `mul_m_kernel` and `_eff_mul_diag_and_csr` in one launch, `lanes` threads a row for K's
+  entries (csr_kernel's layout and reduction), `rows` rows a block. M's row (one entry for a flex
+  vertex, at most a tree's dofs for the rest) and the diagonal go to the row's first lane in
+  mul_m_kernel's order, so the sums are the k_product form's to the bit: M + diag, then K."""
 
   @wp.kernel(module="unique", enable_backward=False)
   def kernel(
@@ -163,17 +166,17 @@ def fused_kernel(check_skip: bool, lanes: int, rows: int):
     lane = thread % lanes
     partial = float(0.0)
     if row < nv:
-      for k in range(M_mulm_rowadr[row] + lane, M_mulm_rowadr[row + 1], lanes):
-        partial += M_in[worldid, M_mulm_madr[k]] * vec_in[worldid, M_mulm_col[k]]
-      if lane == 0:
-        partial += efm_diag_in[worldid, row] * vec_in[worldid, row]
       n = efm_K_rownnz[row]
       adr = efm_K_rowadr[row]
       for j in range(lane, n, lanes):
         partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
     sums = wp.tile_sum(wp.tile_reshape(wp.tile(partial), shape=(rows, lanes)), axis=1)
     if lane == 0 and row < nv:
-      res_out[worldid, row] = sums[thread // lanes]
+      acc = float(0.0)
+      for k in range(M_mulm_rowadr[row], M_mulm_rowadr[row + 1]):
+        acc += M_in[worldid, M_mulm_madr[k]] * vec_in[worldid, M_mulm_col[k]]
+      acc += efm_diag_in[worldid, row] * vec_in[worldid, row]
+      res_out[worldid, row] = acc + sums[thread // lanes]
 
   return kernel
 

@@ -142,7 +142,7 @@ def test_one_launch_product_and_preconditioner_equal_mujoco_warps():
     return outs + [prec.numpy(), in_place.numpy()]
 
   reference = forms(warp_efm.restore)
-  ours = forms(lambda: warp_efm.install(solve_where_used=False))
+  ours = forms(lambda: warp_efm.install(solve_where_used=False, fused_product=True))
   for theirs, mine in zip(reference, ours):
     np.testing.assert_allclose(mine, theirs, rtol=1e-5, atol=1e-6 * np.abs(theirs).max())
   # the one-launch product sums as the two-launch k_product form does, to the bit (a chaotic
@@ -159,7 +159,7 @@ def test_one_launch_product_and_preconditioner_equal_mujoco_warps():
 def test_articulated_model_steps_as_under_mujoco_warps_forms():
   warp_efm.restore()
   mjm, _, reference, _ = _deformed(ARTICULATED, steps=30, speed=0.05)
-  warp_efm.install()
+  warp_efm.install(fused_product=True)
   _, _, ours, _ = _deformed(ARTICULATED, steps=30, speed=0.05)
   moved = np.abs(reference.qpos.numpy() - mjm.qpos0[None]).max()
   assert moved > 1e-3
@@ -218,19 +218,19 @@ def test_install_restore_and_the_backends_default():
   every = dict.fromkeys(warp_efm.FORMS, True)
   warp_efm.install()
   warp_efm.install()
-  assert warp_efm.installed() == every
+  assert warp_efm.installed() == warp_efm.DEFAULT == dict(every, fused_product=False)
   assert derivative.eff_mul_m.__wrapped__ is original["eff_mul_m"]  # never wrapped twice
   warp_efm.install(k_product=False, fused_product=False, fused_prec=False)
   assert warp_efm.installed() == dict(every, k_product=False, fused_product=False, fused_prec=False)
-  warp_efm.install(fused_product=False)
-  assert warp_efm.installed() == dict(every, fused_product=False)
+  warp_efm.install(fused_product=True)
+  assert warp_efm.installed() == every
   with pytest.raises(ValueError, match="needs k_product"):
-    warp_efm.install(k_product=False)
+    warp_efm.install(k_product=False, fused_product=True)
   warp_efm.restore()
   assert all(getattr(derivative, name) is value for name, value in original.items())
   warp_efm.reset()
   warp_backend.put_warp_model(mujoco.MjModel.from_xml_string(FREE))
-  assert warp_efm.installed() == every
+  assert warp_efm.installed() == warp_efm.DEFAULT
   warp_efm.restore()  # a benchmark's baseline: the backend leaves the choice alone
   warp_backend.put_warp_model(mujoco.MjModel.from_xml_string(FREE))
   assert warp_efm.installed() == dict.fromkeys(warp_efm.FORMS, False)

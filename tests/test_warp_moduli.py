@@ -157,7 +157,7 @@ def test_evaluate_shares_the_batch_and_saves_each_modulus(tmp_path):
   np.testing.assert_allclose(shared.stress_max[ok], apart.stress_max[ok], rtol=0.2)
   run = json.loads((tmp_path / "shared" / "run.json").read_text())
   assert run["config"]["warp_shared_moduli"] == [2]
-  assert run["warp_efm"] == dict.fromkeys(warp_efm.FORMS, True)  # the backend's default forms ran
+  assert run["warp_efm"] == warp_efm.DEFAULT  # the backend's default forms ran
   assert "warp_shared_moduli" not in json.loads((tmp_path / "apart" / "run.json").read_text())["config"]
 
 

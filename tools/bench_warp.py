@@ -344,10 +344,15 @@ def main() -> None:
   parser.add_argument("--mujoco-warp-solve", action="store_true",
                       help="MuJoCo Warp's own effective-metric product, M+K solve and CG preconditioner instead of backends.warp_efm's"
                            " (the backend's default): the baseline of what warp_efm saves")
+  parser.add_argument("--efm-off", nargs="+", default=[], choices=list(warp_efm.FORMS), metavar="FORM",
+                      help="backends.warp_efm default forms left out (MuJoCo Warp's own run there)")
   parser.add_argument("--quick", action="store_true", help="nworld 1 and 64, box300 only, no battery")
   args = parser.parse_args()
   if args.mujoco_warp_solve:
     warp_efm.restore()
+  elif args.efm_off:
+    off = set(args.efm_off) | ({"fused_product"} if "k_product" in args.efm_off else set())
+    warp_efm.install(**{form: on and form not in off for form, on in warp_efm.DEFAULT.items()})
   if args.device == "cuda" and not warp_backend.cuda_available():
     _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
   if args.quick:
@@ -367,9 +372,10 @@ def main() -> None:
   device_name = wp.get_device(args.device).name if args.device == "cuda" else platform.processor()
   out = dict(card=device_name, cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
              versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={},
-             effective_metric="mujoco_warp" if args.mujoco_warp_solve else "warp_efm")
-  print(f"device: {device_name}; CPU cores: {os.cpu_count()}; effective-metric product and M+K solve:"
-        f" {out['effective_metric']}")
+             effective_metric="mujoco_warp" if args.mujoco_warp_solve else "warp_efm",
+             warp_efm=warp_efm.installed() if (args.mujoco_warp_solve or args.efm_off) else warp_efm.DEFAULT)
+  forms = "+".join(f for f, on in out["warp_efm"].items() if on) or "none: MuJoCo Warp's own"
+  print(f"device: {device_name}; CPU cores: {os.cpu_count()}; effective-metric forms (backends.warp_efm): {forms}")
   folder = pathlib.Path(tempfile.mkdtemp())
   for name, timestep in [(n, t) for n in args.objects for t in args.timestep]:
     counts = OBJECTS[name]

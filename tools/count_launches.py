@@ -15,6 +15,7 @@ conditional node would on the card; MuJoCo Warp runs the M+K solve's PCG as a co
 CUDA only, so on the CPU it runs all --iterations. The counts are launches, not time.
 
   python tools/count_launches.py [--device cpu] [--nworld 4] [--steps 10] [--tolerance 1e-4] [--iterations 100]
+                                 [--efm-off k_product solve_where_used fused_product fused_prec]
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import warp as wp  # noqa: E402
 from bench_streams import in_contact_batch  # noqa: E402
 
 from mjdefgrasp.backends import warp as warp_backend  # noqa: E402
+from mjdefgrasp.backends import warp_efm  # noqa: E402
 from mjdefgrasp.protocol.config import ProtocolConfig  # noqa: E402
 
 
@@ -81,8 +83,12 @@ def main() -> None:
   parser.add_argument("--tolerance", type=float, default=1e-4, help="Warp solver tolerance")
   parser.add_argument("--iterations", type=int, default=100, help="Warp solver iteration cap")
   parser.add_argument("--top", type=int, default=12, help="kernels listed")
+  parser.add_argument("--efm-off", nargs="+", default=[], choices=list(warp_efm.FORMS), metavar="FORM",
+                      help="backends.warp_efm forms left out (MuJoCo Warp's own run there; all of them: its baseline)")
   parser.add_argument("--json", type=pathlib.Path, help="write the counts here")
   args = parser.parse_args()
+  off = set(args.efm_off) | ({"fused_product"} if "k_product" in args.efm_off else set())
+  warp_efm.install(**{form: form not in off for form in warp_efm.FORMS})
   if min(args.nworld, args.steps, args.iterations, args.top) < 1 or args.warmup < 0 or not args.tolerance > 0:
     _fail("--nworld, --steps, --iterations and --top must be >= 1, --warmup >= 0, --tolerance > 0")
   for n in (args.steps, args.warmup):
@@ -102,7 +108,8 @@ def main() -> None:
       loop = (batch.solver.summary()["batch_solver_iterations"] - before) / args.steps
       total = sum(counter.by_kernel.values()) / args.steps
       form = "conditional solve loops" if conditional else f"fixed solve loops ({args.iterations})"
-      print(f"{args.object}, {args.nworld} worlds on {args.device}, tolerance {args.tolerance:g}, cap {args.iterations}, {form}:"
+      print(f"{args.object}, {args.nworld} worlds on {args.device}, tolerance {args.tolerance:g}, cap {args.iterations}, {form},"
+            f" warp_efm forms {'+'.join(f for f, on in warp_efm.installed().items() if on) or 'none'}:"
             f" {total:,.0f} kernel launches per step; the slowest world's constraint-solver iterations {loop:.1f} per step")
       for module, count in counter.by_module.most_common():
         print(f"  {count / args.steps:8.1f}  {module}")
@@ -111,6 +118,7 @@ def main() -> None:
         print(f"  {count / args.steps:8.1f}  {kernel} ({module})")
       rows.append(dict(object=args.object, nworld=args.nworld, device=args.device, tolerance=args.tolerance,
                        iterations=args.iterations, graph_conditional=conditional, launches_per_step=total,
+                       warp_efm=warp_efm.installed(),
                        slowest_world_solver_iterations_per_step=loop,
                        by_module={m: c / args.steps for m, c in counter.by_module.items()},
                        by_kernel={f"{m}:{k}": c / args.steps for (m, k), c in counter.by_kernel.items()}))

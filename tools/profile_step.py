@@ -17,8 +17,8 @@ full. tools/count_launches.py counts the kernels a step launches; this tool time
 A --block-dim set is NAME=VALUE[,NAME=VALUE...] over `mujoco_warp.BlockDim`'s fields, e.g.
 `eff_pcg=256` or `eff_pcg=256,solve_LD_sparse_fused=256`. "defaults" runs MuJoCo Warp's own
 effective-metric routines; with --efm backends.warp_efm's forms are timed as sets of their own
-(block_dim defaults), added one at a time up to all of them (the backend's default), and the
-kernel profile is repeated with all installed.
+(block_dim defaults), added one at a time (through the backend's default to all of them), and
+the kernel profile is repeated with the backend's default.
 
   python tools/profile_step.py [--nworld 50 336] [--timestep 0.002] [--iterations 50] [--block-dim eff_pcg=256 ...] [--efm] [--json PATH]
   python tools/profile_step.py --device cpu --nworld 2 --steps 2 --repeats 1 --block-dim eff_pcg=64   # a smoke run
@@ -76,15 +76,15 @@ def block_dim_set(text: str) -> dict[str, int]:
   return overrides
 
 
-# pseudo-sets: MuJoCo Warp's block_dim defaults with backends.warp_efm's forms installed; each
-# adds one form to the one before it, ending at the backend's default (every form)
+# pseudo-sets: MuJoCo Warp's block_dim defaults with backends.warp_efm's forms installed, one added
+# at a time: the backend's default (warp_efm.DEFAULT), then the one form it leaves out
+EFM_DEFAULT = "warp_efm default (+fused_prec)"
 EFM_FORMS = {
     "warp_efm k_product": dict(k_product=True, solve_where_used=False, fused_product=False, fused_prec=False),
     "warp_efm k_product+solve_where_used": dict(fused_product=False, fused_prec=False),
-    "warp_efm +fused_product": dict(fused_prec=False),
-    "warp_efm all": {},
+    EFM_DEFAULT: warp_efm.DEFAULT,
+    "warp_efm all (+fused_product)": dict(fused_product=True),
 }
-EFM_DEFAULT = "warp_efm all"
 
 
 def label(overrides: dict[str, int] | str) -> str:
@@ -219,7 +219,7 @@ def main() -> None:
           efm_kernels, efm_launches = kernel_profile(batch, args.steps)
           warp_efm.restore()
           efm_gpu = sum(efm_kernels.values())
-          print(f"  with every warp_efm form: {efm_launches:,.0f} launches per step, kernels' GPU time {efm_gpu:.2f} ms per step; the most:")
+          print(f"  with warp_efm's default forms: {efm_launches:,.0f} launches per step, kernels' GPU time {efm_gpu:.2f} ms per step; the most:")
           for name, ms in sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: args.top]:
             print(f"  {ms:8.3f} ms  {100 * ms / efm_gpu:5.1f} %  {name}")
           row.update(efm_kernel_gpu_ms_per_step=efm_gpu, efm_by_kernel=dict(sorted(efm_kernels.items(), key=lambda kv: -kv[1])[: 4 * args.top]))

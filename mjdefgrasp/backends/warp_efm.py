@@ -20,7 +20,7 @@ the constraint solve, and each iteration of either multiplies a vector by M̂
   for bit MuJoCo Warp's, and starts the others from their previous solution where that is closer
   than MuJoCo Warp's 0, to MuJoCo Warp's stopping rule and cap.
 
-* The product in one launch (`fused_product`). MuJoCo Warp's M̂ product is a chain of launches
+* The product in one launch (`fused_product`, off by default: measured slower, see DEFAULT). MuJoCo Warp's M̂ product is a chain of launches
   each reading and writing the whole (nworld, nv) result: M's gather (`support.mul_m`), the
   diagonal and K term, then the tendon and actuator terms. Here M's row, the diagonal and K's row
   go into one coalesced launch (`fused_kernel`), then MuJoCo Warp's tendon and actuator terms:
@@ -56,6 +56,10 @@ from mujoco_warp._src.types import (MJ_MINVAL, Q_LD_BLOCK_COMPACT, Q_LD_BLOCK_SP
 MUJOCO_WARP = dict(_eff_mul_diag_and_csr=derivative._eff_mul_diag_and_csr, eff_mul_m=derivative.eff_mul_m,
                     eff_solve=derivative.eff_solve, eff_prec=derivative.eff_prec)
 FORMS = ("k_product", "solve_where_used", "fused_product", "fused_prec")
+# what put_warp_model installs. fused_product is off: on an H200 (tools/profile_step.py --efm, one
+# run) it made the 1,040-world step slower, 40.61 -> 42.74 ms, its kernel 11.72 ms a step where
+# the three launches it replaces had taken about 9.6 (README, Figures)
+DEFAULT = dict(k_product=True, solve_where_used=True, fused_product=False, fused_prec=True)
 
 LANES = 8  # threads reading one CSR row side by side: rows average ~34 entries for 3D flex stiffness
 ROWS = 16  # rows per thread block (block of LANES * ROWS threads)
@@ -351,20 +355,21 @@ _chosen = False  # whether install() or restore() was called: install_default() 
 
 
 def install_default() -> None:
-  """Every form, unless this process already chose (a benchmark's MuJoCo Warp baseline calls
+  """The DEFAULT forms, unless this process already chose (a benchmark's MuJoCo Warp baseline calls
   restore() before it builds a batch); put_warp_model calls it."""
   if not _chosen:
-    install()
+    install(**DEFAULT)
 
 
-def install(*, k_product: bool = True, solve_where_used: bool = True, fused_product: bool = True,
+def install(*, k_product: bool = True, solve_where_used: bool = True, fused_product: bool = False,
             fused_prec: bool = True) -> None:
   """Puts warp_efm's forms into MuJoCo Warp for the process: the coalesced K product
   (`k_product`), the M+K solve only where the constraint solve reads it (`solve_where_used`), the
   product's M, diagonal and K terms in one launch (`fused_product`, which reads K as k_product
   does, so needs it) and the preconditioner in one launch (`fused_prec`); a form left False is
-  MuJoCo Warp's own. Where a model is outside a form's conditions (`*_applies`), the call runs the
-  form below it. Launches captured in a CUDA graph keep the form they were captured with."""
+  MuJoCo Warp's own; the defaults are DEFAULT's. Where a model is outside a form's conditions
+  (`*_applies`), the call runs the form below it. Launches captured in a CUDA graph keep the form
+  they were captured with."""
   if fused_product and not k_product:
     raise ValueError("fused_product reads K as k_product does: it needs k_product=True")
   restore()

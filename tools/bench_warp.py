@@ -269,8 +269,12 @@ def concurrent_batteries(counts, count: int, poses: np.ndarray, folder: pathlib.
 
   def batch_ended(k: int, batch: str, report) -> None:
     ends.append(dict(unit=k, batch=batch, nworld=report.nworld, steps=report.steps, at_s=time.perf_counter() - started))
+    reruns = getattr(report, "reruns", ())  # a batch re-run after a buffer overflow: the bits of each
+    ends[-1]["reruns"] = list(reruns)
     print(f"    unit {k}: ended {batch:13s} {report.nworld:5d} worlds {report.steps:6d} steps"
-          f" ({ends[-1]['at_s']:.1f} s into the run)", flush=True)
+          f" ({ends[-1]['at_s']:.1f} s into the run)"
+          + (f", re-run {len(reruns)} times (overflow bits {', '.join(f'{b:#x}' for b in reruns)})" if reruns else ""),
+          flush=True)
 
   loops = [
     warp_dynamic.battery_steps(

@@ -87,11 +87,13 @@ mkdir -p "$OUT"
 export PYTHONPATH=${PYTHONPATH:-}:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh aot|warm|shared|efm|cmoduli|paritymoduli|plugin|steps300|steps2000|caps|newton|parity|paritycap|paritynewton|battery|ccd|checks|streams|loops|launches|copies|copiesmoduli|concurrent|profile|capture ..." >&2; exit 2; }
 
-# Warp prints one line per module load; they go to a side file and are summed up per stage.
+# Warp prints one line per module load; they go to a side file and are summed up per stage. A stage
+# cut by its limit gets SIGABRT, on which Python's faulthandler prints where every thread was (exit 134).
 run() {
   local stage=$1 limit=$2; shift 2
   local started=$SECONDS
-  timeout "$limit" python3 "$@" 2>&1 | tee "$OUT/$stage.full.log" | grep --line-buffered -v "^Module .* load on device" | tee "$OUT/$stage.log"
+  timeout -s ABRT "$limit" python3 -X faulthandler "$@" 2>&1 | tee "$OUT/$stage.full.log" \
+    | grep --line-buffered -v "^Module .* load on device" | tee "$OUT/$stage.log"
   local rc=${PIPESTATUS[0]}
   grep "^Module .* load on device" "$OUT/$stage.full.log" > "$OUT/$stage.modules.log"
   rm -f "$OUT/$stage.full.log"

@@ -89,6 +89,29 @@ def diagonal_kernel(check_skip: bool):
   return kernel
 
 
+@wp.func
+def _k_row_partial(
+    worldid: int,
+    row: int,
+    lane: int,
+    lanes: int,
+    nv: int,
+    efm_K_rownnz: wp.array(dtype=int),
+    efm_K_rowadr: wp.array(dtype=int),
+    efm_K_colind: wp.array(dtype=int),
+    efm_K_val_in: wp.array2d(dtype=float),
+    vec_in: wp.array2d(dtype=float),
+) -> float:
+  """One lane's share of K's row `row` times vec: entries lane, lane + lanes, ... (0 past nv)."""
+  partial = float(0.0)
+  if row < nv:
+    n = efm_K_rownnz[row]
+    adr = efm_K_rowadr[row]
+    for j in range(lane, n, lanes):
+      partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
+  return partial
+
+
 @functools.cache
 def csr_kernel(check_skip: bool, lanes: int, rows: int):
   """res[w, r] += Σ_j K_val[w, rowadr[r] + j] · vec[w, colind[rowadr[r] + j]]: `lanes` threads a
@@ -111,12 +134,7 @@ def csr_kernel(check_skip: bool, lanes: int, rows: int):
         return
     row = blockid * rows + thread // lanes
     lane = thread % lanes
-    partial = float(0.0)
-    if row < nv:
-      n = efm_K_rownnz[row]
-      adr = efm_K_rowadr[row]
-      for j in range(lane, n, lanes):
-        partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
+    partial = _k_row_partial(worldid, row, lane, lanes, nv, efm_K_rownnz, efm_K_rowadr, efm_K_colind, efm_K_val_in, vec_in)
     sums = wp.tile_sum(wp.tile_reshape(wp.tile(partial), shape=(rows, lanes)), axis=1)
     if lane == 0 and row < nv:
       res_out[worldid, row] += sums[thread // lanes]
@@ -168,12 +186,7 @@ def fused_kernel(check_skip: bool, lanes: int, rows: int):
         return
     row = blockid * rows + thread // lanes
     lane = thread % lanes
-    partial = float(0.0)
-    if row < nv:
-      n = efm_K_rownnz[row]
-      adr = efm_K_rowadr[row]
-      for j in range(lane, n, lanes):
-        partial += efm_K_val_in[worldid, adr + j] * vec_in[worldid, efm_K_colind[adr + j]]
+    partial = _k_row_partial(worldid, row, lane, lanes, nv, efm_K_rownnz, efm_K_rowadr, efm_K_colind, efm_K_val_in, vec_in)
     sums = wp.tile_sum(wp.tile_reshape(wp.tile(partial), shape=(rows, lanes)), axis=1)
     if lane == 0 and row < nv:
       acc = float(0.0)

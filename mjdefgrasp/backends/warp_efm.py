@@ -1,4 +1,4 @@
-"""Two of MuJoCo Warp's effective-metric routines in cheaper forms with MuJoCo Warp's results.
+"""Three of MuJoCo Warp's effective-metric routines in cheaper forms with MuJoCo Warp's results.
 
 Under the discrete integrator (which MuJoCo's flex elasticity needs) every step first solves
 M̂ qacc_smooth = b by PCG, M̂ = M + h D + h² K the effective metric (`derivative.eff_solve`), then
@@ -20,13 +20,14 @@ the constraint solve, and each iteration of either multiplies a vector by M̂
   for bit MuJoCo Warp's, and starts the others from their previous solution where that is closer
   than MuJoCo Warp's 0, to MuJoCo Warp's stopping rule and cap.
 
-* The product in one launch (`fused_product`, off by default: measured slower, see DEFAULT). MuJoCo Warp's M̂ product is a chain of launches
-  each reading and writing the whole (nworld, nv) result: M's gather (`support.mul_m`), the
-  diagonal and K term, then the tendon and actuator terms. Here M's row, the diagonal and K's row
-  go into one coalesced launch (`fused_kernel`), then MuJoCo Warp's tendon and actuator terms:
-  two launches fewer a product, which the constraint solve runs once an iteration. Its sums are
-  the k_product form's to the bit wherever a row has K entries or actuator terms but not both
-  (every row of a grasp scene: K acts on flex vertices, the actuators on the hand and platform).
+* The product in one launch (`fused_product`; off by default, measured slower: see DEFAULT).
+  MuJoCo Warp's M̂ product is a chain of launches each reading and writing the whole (nworld, nv)
+  result: M's gather (`support.mul_m`), the diagonal and K term, then the tendon and actuator
+  terms. Here M's row, the diagonal and K's row go into one coalesced launch (`fused_kernel`),
+  then MuJoCo Warp's tendon and actuator terms: two launches fewer a product, which the
+  constraint solve runs once an iteration. Its sums are the k_product form's to the bit wherever a
+  row has K entries or actuator terms but not both (every row of a grasp scene: K acts on flex
+  vertices, the actuators on the hand and platform).
 * The preconditioner in one launch (`fused_prec`). MuJoCo Warp's CG preconditioner for a model
   with flex vertices beside other trees copies the residual, zeroes the vertex dofs, runs an LD
   solve over every block of the mass matrix (the vertex blocks with their zeroed right-hand
@@ -38,7 +39,7 @@ the constraint solve, and each iteration of either multiplies a vector by M̂
 
 `install()` puts them into MuJoCo Warp for the process (module attributes that MuJoCo Warp looks
 up at call time; pyproject keeps mujoco-warp on the 4.0 line these were read from), and
-`backends.warp.put_warp_model` does so by default; `restore()` gives MuJoCo Warp's own back, for a
+`backends.warp.put_warp_model` installs DEFAULT's; `restore()` gives MuJoCo Warp's own back, for a
 benchmark's baseline. tests/test_warp_efm.py checks each against MuJoCo Warp's forms.
 """
 
@@ -401,7 +402,7 @@ def install(*, k_product: bool = True, solve_where_used: bool = True, fused_prod
 
 
 def restore() -> None:
-  """MuJoCo Warp's own product and solve."""
+  """MuJoCo Warp's own product, solve and preconditioner."""
   global _chosen
   _chosen = True
   for name, value in MUJOCO_WARP.items():

@@ -8,7 +8,8 @@
 * The one-launch product and preconditioner give MuJoCo Warp's product and preconditioned
   residual on a model with an articulated hand-like tree, a slider and actuators beside the flex
   cube (the grasp scenes' structure), and the steps of that model stay on MuJoCo Warp's.
-* install / restore / reset switch the forms and the backend installs all of them by default.
+* install / restore / reset switch the forms, and the backend installs warp_efm.DEFAULT (every form but
+  the one-launch product) by default.
 
 On the CPU device a tile block is one thread wide, so there each CSR row is one block's: these
 tests check the arithmetic and the wiring into MuJoCo Warp; the lanes of a CUDA block and their

@@ -355,8 +355,9 @@ def main() -> None:
   if args.mujoco_warp_solve:
     warp_efm.restore()
   elif args.efm_off:
-    off = set(args.efm_off) | ({"fused_product"} if "k_product" in args.efm_off else set())
-    warp_efm.install(**{form: on and form not in off for form, on in warp_efm.DEFAULT.items()})
+    warp_efm.install(**warp_efm.forms_without(args.efm_off))
+  else:
+    warp_efm.install_default()  # what put_warp_model would install: recorded below before any batch exists
   if args.device == "cuda" and not warp_backend.cuda_available():
     _fail("no CUDA device visible to Warp (use --device cpu for a functional check)")
   if args.quick:
@@ -377,7 +378,7 @@ def main() -> None:
   out = dict(card=device_name, cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
              versions=dict(mujoco=mujoco.__version__, warp=wp.config.version), objects={},
              effective_metric="mujoco_warp" if args.mujoco_warp_solve else "warp_efm",
-             warp_efm=warp_efm.installed() if (args.mujoco_warp_solve or args.efm_off) else warp_efm.DEFAULT)
+             warp_efm=warp_efm.installed())
   forms = "+".join(f for f, on in out["warp_efm"].items() if on) or "none: MuJoCo Warp's own"
   print(f"device: {device_name}; CPU cores: {os.cpu_count()}; effective-metric forms (backends.warp_efm): {forms}")
   folder = pathlib.Path(tempfile.mkdtemp())

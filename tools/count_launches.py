@@ -87,8 +87,7 @@ def main() -> None:
                       help="backends.warp_efm forms left out (MuJoCo Warp's own run there; all of them: its baseline)")
   parser.add_argument("--json", type=pathlib.Path, help="write the counts here")
   args = parser.parse_args()
-  off = set(args.efm_off) | ({"fused_product"} if "k_product" in args.efm_off else set())
-  warp_efm.install(**{form: form not in off for form in warp_efm.FORMS})
+  warp_efm.install(**warp_efm.forms_without(args.efm_off, base=dict.fromkeys(warp_efm.FORMS, True)))
   if min(args.nworld, args.steps, args.iterations, args.top) < 1 or args.warmup < 0 or not args.tolerance > 0:
     _fail("--nworld, --steps, --iterations and --top must be >= 1, --warmup >= 0, --tolerance > 0")
   for n in (args.steps, args.warmup):

@@ -21,7 +21,7 @@ effective-metric routines; with --efm backends.warp_efm's forms are timed as set
 the kernel profile is repeated with the backend's default.
 
   python tools/profile_step.py [--nworld 50 336] [--timestep 0.002] [--iterations 50] [--block-dim eff_pcg=256 ...] [--efm] [--json PATH]
-  python tools/profile_step.py --device cpu --nworld 2 --steps 2 --repeats 1 --block-dim eff_pcg=64   # a smoke run
+  python tools/profile_step.py --device cpu --nworld 2 --steps 10 --repeats 1 --block-dim eff_pcg=64   # a smoke run
 """
 
 from __future__ import annotations

@@ -58,8 +58,8 @@ MUJOCO_WARP = dict(_eff_mul_diag_and_csr=derivative._eff_mul_diag_and_csr, eff_m
                     eff_solve=derivative.eff_solve, eff_prec=derivative.eff_prec)
 FORMS = ("k_product", "solve_where_used", "fused_product", "fused_prec")
 # what put_warp_model installs. fused_product is off: on an H200 (tools/profile_step.py --efm, one
-# run) it made the 1,040-world step slower, 40.61 -> 42.74 ms, its kernel 11.72 ms a step where
-# the three launches it replaces had taken about 9.6 (README, Figures)
+# run) it made the 1,040-world step slower, 40.61 -> 42.74 ms, its kernel 11.72 ms a step where the
+# three launches it replaces had taken about 9.6 on an H100 (0.9 + 0.7 + 8.0, by addition; README)
 DEFAULT = dict(k_product=True, solve_where_used=True, fused_product=False, fused_prec=True)
 
 LANES = 8  # threads reading one CSR row side by side: rows average ~34 entries for 3D flex stiffness
@@ -146,8 +146,7 @@ def csr_kernel(check_skip: bool, lanes: int, rows: int):
 def csr_launch(nv: int, rownnz, rowadr, colind, val, vec, skip, res, *, check_skip: bool,
                lanes: int = LANES, rows: int = ROWS) -> None:
   """Adds K · vec to res, shapes (nworld, nv) [K's units × vec's]."""
-  if not wp.get_device(vec.device).is_cuda:
-    lanes, rows = _tile_layout(vec.device)
+  lanes, rows = _tile_layout(vec.device, lanes, rows)
   wp.launch_tiled(
       csr_kernel(check_skip, lanes, rows),
       dim=(vec.shape[0], (nv + rows - 1) // rows),
@@ -199,9 +198,9 @@ def fused_kernel(check_skip: bool, lanes: int, rows: int):
   return kernel
 
 
-def _tile_layout(device) -> tuple[int, int]:
+def _tile_layout(device, lanes: int = LANES, rows: int = ROWS) -> tuple[int, int]:
   # a CPU block is one thread wide (Warp's CPU tile semantics): there a row is a block's
-  return (LANES, ROWS) if wp.get_device(device).is_cuda else (1, 1)
+  return (lanes, rows) if wp.get_device(device).is_cuda else (1, 1)
 
 
 def fused_product_applies(m, d) -> bool:
@@ -366,6 +365,13 @@ def installed() -> dict[str, bool]:
 
 
 _chosen = False  # whether install() or restore() was called: install_default() then leaves the choice alone
+
+
+def forms_without(off, base: dict[str, bool] = DEFAULT) -> dict[str, bool]:
+  """install()'s arguments: `base`'s forms less those named in `off`, and less fused_product with
+  k_product (it reads K as k_product does)."""
+  off = set(off) | ({"fused_product"} if "k_product" in off else set())
+  return {form: on and form not in off for form, on in base.items()}
 
 
 def install_default() -> None:
